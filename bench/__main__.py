@@ -14,12 +14,14 @@ from selector.selector_config import ConfigError as SelectorConfigError
 from track_tiles.layout import LayoutError
 
 from .config import STRATEGIES, ConfigError, RunConfig, build_config
+from .metrics import EventKind
 from .run import drive_configured, format_route, prepare
 
 RUN_FLAGS = ("layout", "route", "texture_px_per_m", "turn_max_radius", "time_limit", "seed", "gui", "ecu",
-             "bus_interface", "bus_channel", "capture_formats", "clock", "fault_drop_pct", "fault_corrupt_pct",
+             "bus_interface", "bus_channel", "bus_run_id", "capture_formats", "clock", "fault_drop_pct", "fault_corrupt_pct",
              "fault_duplicate_pct", "fault_delay_pct", "fault_delay_cycles", "fault_seed", "pilot", "weights",
-             "turn_distance", "blend_steering", "interpolation", "interpolation_distance", "camera_backend", "video")
+             "turn_distance", "blend_steering", "interpolation", "interpolation_distance", "camera_backend", "video",
+             "route_requests")
 
 
 def _shown(path: Path) -> str:
@@ -82,6 +84,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         driven = drive_configured(config, run, log=lambda line: print(f"  {line}", flush=True), progress=label)
         wall = time.perf_counter() - t0
         results.append(driven)
+        for e in driven.result.events:
+            if e.kind in (EventKind.ROUTE_ACCEPTED, EventKind.ROUTE_REJECTED):
+                print(f"  routes   t={e.t:.2f} s {e.kind.value.split('_')[1]}: {e.detail}", flush=True)
         print(f"{label:<14} {_result_line(driven.result.summary, wall)}", flush=True)
     logs = ", can.log" if base.ecu != "inprocess" else ""
     files = f"config.json, route.json, series.csv, events.json, summary.json, speed.png, path.png{logs}"
@@ -131,6 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="camera renderer (default homography: same ground image as TinyRenderer, 4.6x faster)")
     s.add_argument("--video", action="store_true", default=None,
                    help="also write video.mp4 per run: chase view and car camera, behaviour and blend shown")
+    s.add_argument("--route-requests", metavar="T@X,Y;...",
+                   help="scripted command centre: at run time T (s) ask for a new destination (X, Y) over the bus "
+                        "(RouteRequest; ids 1, 2, ...); the pilot replans from where the car is or rejects with a "
+                        "reason (route_requests.json). Live requests: `python -m bench command-centre`")
     s.add_argument("--texture-px-per-m", type=float, help="ground texture resolution (default 256)")
     s.add_argument("--turn-max-radius", type=float,
                    help="bends of roads tighter than this radius (m) are turn instructions (default 1.0)")
@@ -145,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bus-interface", help="python-can interface (default: python-can's config, else socketcan "
                                            "vcan0 if present, else the host-local udp_multicast bus)")
     s.add_argument("--bus-channel", help="python-can channel for --bus-interface")
+    s.add_argument("--bus-run-id", help="host-local bus only: the run id its group and port come from (default: a "
+                                        "fresh one per run; give one to reach the run from another terminal, e.g. "
+                                        "`python -m bench command-centre --run-id ID`)")
     s.add_argument("--capture-formats", help="CAN log formats, comma-separated: log (always), asc, blf")
     s.add_argument("--clock", choices=("lockstep", "realtime"),
                    help="lockstep (default): the plant steps when the ECU has answered, deterministic; realtime: "
@@ -168,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "`python -m bench eval --help`")
     sub.add_parser("ecu-check", add_help=False,
                    help="ECU conformance suite R1..R10 against any ECU on the bus; `python -m bench ecu-check --help`")
+    sub.add_parser("command-centre", add_help=False,
+                   help="send a running bench a new destination over the bus (RouteRequest) and print the answer; "
+                        "`python -m bench command-centre --help`")
     sub.add_parser("replay", add_help=False,
                    help="replay a captured CAN log: check (ECU regression), redrive (plant), bus (onto a bus); "
                         "`python -m bench replay --help`")
@@ -196,6 +211,10 @@ def main(argv: list[str] | None = None) -> int:
         from .ecu_check import main as check_main
 
         return check_main(argv[1:], prog="python -m bench ecu-check")
+    if argv and argv[0] == "command-centre":
+        from .command_centre import main as centre_main
+
+        return centre_main(argv[1:], prog="python -m bench command-centre")
     if argv and argv[0] == "eval":
         from .campaign import main as eval_main
 

@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from .faults import FaultConfig
+from .route_link import parse_route_requests
 
 
 class ConfigError(ValueError):
@@ -39,6 +40,7 @@ class RunConfig:
     ecu: str = "emulator"  # emulator: our emulator process on the bus; external: an ECU already on the bus; inprocess: no bus
     bus_interface: str = ""  # python-can interface; "" = python-can's config, else vcan0, else host-local
     bus_channel: str = ""  # python-can channel for bus_interface
+    bus_run_id: str = ""  # host-local bus: the run id of its group and port ("" = a fresh one per run)
     capture_formats: str = "log"  # comma-separated: log (always), asc, blf
     clock: str = "lockstep"  # lockstep: the plant waits for each ActuatorCommand; realtime: wall-clock cycles
     fault_drop_pct: float = 0.0  # fault insertion on the pilot's DriveCommand frames (seeded)
@@ -56,6 +58,7 @@ class RunConfig:
     interpolation_distance: float = 1.0  # m, for interpolation = "interpolation_distance"
     camera_backend: str = "homography"  # tiny (TinyRenderer) or homography (same ground image, 4.6x faster)
     video: bool = False  # write video.mp4: chase view and car camera with behaviour and blend
+    route_requests: str = ""  # scripted command centre: "T@X,Y; ..." new goals at run times T (s)
 
     def __post_init__(self) -> None:
         if self.pilot not in PILOTS:
@@ -88,6 +91,10 @@ class RunConfig:
             self.faults()
         except ValueError as exc:
             raise ConfigError(f"fault settings: {exc}") from None
+        try:
+            parse_route_requests(self.route_requests)
+        except ValueError as exc:
+            raise ConfigError(f"route_requests: {exc}") from None
         if self.time_limit <= 0:
             raise ConfigError(f"time_limit must be > 0, got {self.time_limit}")
 

@@ -8,6 +8,11 @@ Per plant cycle (10 ms, the VehicleState / ActuatorCommand cycle of the DBC):
   - the plant steps.
 End conditions: at the goal and stopped (success), a wheel on grass (failed), the ECU lost (the
 bench brakes the car itself, failed), the time limit.
+
+Route requests (`bench.route_link.RouteService`, optional): every pilot cycle the service takes
+the RouteRequest frames that came in, answers them (RouteStatus) and may hand over a new route;
+the drive then follows it from where the car is: a new tracker, the pilot's `replace_route`, the
+goal of the new route. The time series' `s` starts again at 0 on the new route.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from track_tiles.surface import RoadSurface
 from can_dbc.codec import EcuState
 
 from .ecu_link import Actuation, EcuLost
+from .route_link import RouteService
 from .metrics import (COLUMNS, Event, EventDetector, EventKind, Summary, TimeSeriesWriter, read_time_series,
                       summarise, wheel_lateral_offsets)
 from .plant import Plant
@@ -37,6 +43,9 @@ PILOT_HZ = 50  # DriveCommand cycle (20 ms); the plant runs at its own control_h
 
 class Pilot(Protocol):
     def command(self, x: float, y: float, yaw: float, speed: float, progress: RouteProgress) -> DriveCommand: ...
+
+    # needed only with route requests: drive `route` from now on, the car at `speed`
+    def replace_route(self, route: Route, speed: float) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -59,7 +68,8 @@ class DriveResult:
 
 def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series_path: str | Path,
           actuation: Actuation, config: DriveConfig = DriveConfig(), start_speed: float = 0.0,
-          frame_sink: Callable[[float, np.ndarray], None] | None = None) -> DriveResult:
+          frame_sink: Callable[[float, np.ndarray], None] | None = None,
+          route_service: RouteService | None = None) -> DriveResult:
     """Drive `route` from its start until the goal, the road's edge, a lost ECU or the time limit.
 
     `frame_sink(t, image)`, if given, receives every camera frame when one is due (the camera's
@@ -82,6 +92,9 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
             cmd = None
             if cycle % pilot_every == 0:
                 progress = tracker.update(state.x, state.y, state.yaw)
+                if route_service is not None:
+                    route, tracker, progress = _serve_routes(route_service, actuation, pilot, detector, state,
+                                                             route, tracker, progress)
                 if frame_sink is not None and plant.camera_due():
                     frame_sink(state.t, plant.camera_image())
                 cmd = pilot.command(state.x, state.y, state.yaw, state.speed, progress)
@@ -130,8 +143,34 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
         else:
             detector.add(Event(state.t, EventKind.TIMEOUT, progress.s if progress else 0.0,
                                f"time limit {config.time_limit:g} s"))
+    if route_service is not None:
+        arrived = any(e.kind is EventKind.DESTINATION for e in detector.events)
+        try:
+            actuation.send_frames([route_service.final(arrived, route, progress)])
+        except Exception:  # the bus may be gone with the ECU; the run's result does not depend on it
+            pass
     summary = summarise(read_time_series(series_path), detector.events, route.length)
     return DriveResult(summary, detector.events, Path(series_path), cycle + 1)
+
+
+def _serve_routes(service: RouteService, actuation: Actuation, pilot: Pilot, detector: EventDetector, state,
+                  route: Route, tracker: RouteTracker, progress: RouteProgress):
+    """One pilot cycle of route requests: answer them; on an accepted one, switch to its route."""
+    answered = len(service.decisions)
+    frames, accepted = service.cycle(state.t, actuation.received(), (state.x, state.y, state.yaw), state.speed,
+                                     route, progress)
+    for t, d in service.decisions[answered:]:
+        kind = EventKind.ROUTE_ACCEPTED if d.accepted else EventKind.ROUTE_REJECTED
+        detector.add(Event(t, kind, progress.s, f"request {d.request.request_id} to "
+                                                f"({d.request.goal[0]:g}, {d.request.goal[1]:g}): "
+                                                f"{d.reason.name + ', ' if not d.accepted else ''}{d.detail}"))
+    actuation.send_frames(frames)
+    if accepted is not None:
+        route = accepted.route
+        tracker = RouteTracker(route)
+        progress = tracker.update(state.x, state.y, state.yaw)
+        pilot.replace_route(route, state.speed)
+    return route, tracker, progress
 
 
 def _failsafe_stop(plant: Plant, config: DriveConfig) -> None:

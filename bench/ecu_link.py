@@ -87,6 +87,10 @@ class ActuatorReply:
 class Actuation(Protocol):
     def actuate(self, cycle: int, state: VehicleState, command: DriveCommand | None) -> ActuatorReply: ...
 
+    def send_frames(self, frames: list[can.Message]) -> None: ...  # the pilot's other frames (RouteStatus)
+
+    def received(self) -> list[can.Message]: ...  # frames for the pilot that came in (RouteRequest), drained
+
     def arm(self) -> None: ...
 
     def close(self) -> None: ...
@@ -135,6 +139,13 @@ class InProcessEcu:
     def arm(self) -> None:
         self._arm = True
 
+    def send_frames(self, frames: list[can.Message]) -> None:
+        for msg in frames:
+            self._deliver(msg)
+
+    def received(self) -> list[can.Message]:
+        return []  # no bus: nobody else can send
+
     def actuate(self, cycle: int, state: VehicleState, command: DriveCommand | None) -> ActuatorReply:
         ticked = False
         frames = outgoing(self.nodes, self.faults, cycle, state, command, self._arm)
@@ -169,9 +180,26 @@ class CanEcu:
         # EcuStatus must keep coming too: allow three of its cycles (in plant cycles) without one.
         self.status_timeout_cycles = 3 * round(codec.cycle_time_s("EcuStatus") / codec.cycle_time_s("VehicleState"))
         self._status_cycle: int | None = None
+        self._inbox_ids = {codec.frame_id("RouteRequest")}  # what the pilot node receives besides EcuStatus
+        self._inbox: list[can.Message] = []
 
     def arm(self) -> None:
         self._arm = True  # sent with the next cycle's frames
+
+    def send_frames(self, frames: list[can.Message]) -> None:
+        for msg in frames:
+            self.bus.send(msg)
+
+    def received(self) -> list[can.Message]:
+        out, self._inbox = self._inbox, []
+        return out
+
+    def _keep(self, msg: can.Message, cycle: int) -> bool:
+        """Take EcuStatus and the pilot's inbox frames off the bus (True if `msg` was one)."""
+        if msg.arbitration_id in self._inbox_ids and not msg.is_extended_id:
+            self._inbox.append(msg)
+            return True
+        return self.take_status(msg, cycle)
 
     def take_status(self, msg: can.Message, cycle: int) -> bool:
         """Keep an EcuStatus frame (True if `msg` was one): also for frames read past `actuate`."""
@@ -203,7 +231,7 @@ class CanEcu:
             if left <= 0:
                 raise EcuLost(f"cycle {cycle}: no ActuatorCommand echoing it within {self.timeout_s * 1e3:.0f} ms")
             msg = self.bus.recv(timeout=left)
-            if msg is None or self.take_status(msg, cycle):
+            if msg is None or self._keep(msg, cycle):
                 continue
             reply = _reply(self.codec, msg, cycle)
             if reply is not None:
@@ -251,7 +279,7 @@ class RealTimeCanEcu(CanEcu):
         self._send_cycle(cycle, state, command)
         fresh = False
         while (msg := self.bus.recv(timeout=0.0)) is not None:
-            if self.take_status(msg, cycle):
+            if self._keep(msg, cycle):
                 continue
             reply = _reply(self.codec, msg, None)
             if reply is not None:

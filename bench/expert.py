@@ -85,10 +85,20 @@ class ExpertDriver:
     """Drives one route; call `command` every control cycle with the tracker's progress."""
 
     def __init__(self, route: Route, config: ExpertConfig = ExpertConfig(), start_speed: float = 0.0):
-        self.route = route
         self.cfg = config
-        self.windows = behavior_windows(route.instructions, route.length, config.turn_distance, config.stop_distance)
-        self.profile_s, self.profile_v = speed_profile(self.windows, route.length, config, start_speed)
+        self.replace_route(route, start_speed)
+
+    @property
+    def stop_decel(self) -> float:
+        """The braking it plans to stop with (route requests: GOAL_TOO_CLOSE)."""
+        return self.cfg.decel
+
+    def replace_route(self, route: Route, speed: float) -> None:
+        """Drive `route` from now on, the car at `speed` (a new destination mid-run)."""
+        self.route = route
+        self.windows = behavior_windows(route.instructions, route.length, self.cfg.turn_distance,
+                                        self.cfg.stop_distance)
+        self.profile_s, self.profile_v = speed_profile(self.windows, route.length, self.cfg, speed)
 
     def target_speed(self, s: float, speed: float) -> float:
         """The profile a little ahead of the car: it compensates the speed loop's lag, and

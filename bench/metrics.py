@@ -53,6 +53,8 @@ class EventKind(enum.Enum):
     ECU_SAFE_STOP = "ecu_safe_stop"
     DESTINATION = "destination"
     MISSED_GOAL = "missed_goal"
+    ROUTE_ACCEPTED = "route_accepted"  # a command centre's route request: the car drives to its goal now
+    ROUTE_REJECTED = "route_rejected"  # ... refused with a reason; the car keeps its route
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from .capture import start_capture
 from .child import ChildProcess
 from .config import ConfigError, RunConfig
 from .ecu_link import CanEcu, InProcessEcu, RealTimeCanEcu
+from .route_link import RouteService, ScriptedCommandCentre, parse_route_requests
 from .faults import make_injector
 from .drive import DriveConfig, DriveResult, drive
 from .expert import ExpertConfig, ExpertDriver
@@ -59,6 +60,7 @@ class PreparedRun:
     route_json: Path
     route_png: Path
     plan_ms: float
+    planner: RoutePlanner  # for the command centre's route requests during the drive
 
 
 def prepare(config: RunConfig) -> PreparedRun:
@@ -87,7 +89,7 @@ def prepare(config: RunConfig) -> PreparedRun:
         "instructions": [i.to_dict() for i in route.instructions],
     }, indent=2) + "\n")
     route_png = render_picture(layout, out / "route.png", overlay=lambda c: draw_route(c, route))
-    return PreparedRun(layout, map_path, texture_path, route, route_json, route_png, plan_ms)
+    return PreparedRun(layout, map_path, texture_path, route, route_json, route_png, plan_ms, planner)
 
 
 @dataclass(frozen=True)
@@ -166,6 +168,9 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot, plant_cfg: PlantConf
     out = Path(config.out)
     drive_cfg = DriveConfig(time_limit=config.time_limit)
     codec = Codec()
+    script = parse_route_requests(config.route_requests)
+    routes = RouteService(codec, run.planner, float(getattr(pilot, "stop_decel", 1.5)),
+                          ScriptedCommandCentre(codec, script) if script else None)
     faults = make_injector(config.faults(), codec)
     realtime = None
     with ExitStack() as stack:
@@ -175,7 +180,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot, plant_cfg: PlantConf
             capture = None
         else:
             bus_config = external_bus_config(config) if config.ecu == "external" else resolve_bus_config(
-                config.bus_interface or None, config.bus_channel or None, run_id=new_run_id())
+                config.bus_interface or None, config.bus_channel or None, run_id=config.bus_run_id or new_run_id())
             bus_desc = bus_config.describe()
             log(f"bus      {bus_desc}")
             capture = stack.enter_context(start_capture(bus_config, out, config.capture_formats.split(",")))
@@ -188,6 +193,8 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot, plant_cfg: PlantConf
                     [*bus_config.to_cli_args(), "--ignore-sigint", "--clock", config.clock], EMULATOR_READY))
                 log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
                     f"{capture.log_path.name}")
+            run_id = f"--run-id {bus_config.run_id} " if bus_config.host_local and bus_config.run_id else ""
+            log(f"routes   new destinations from a command centre: python -m bench command-centre {run_id}--goal X,Y")
             bus = open_bus(bus_config, node="BENCH")
             if config.clock == "realtime":
                 actuation = realtime = RealTimeCanEcu(bus, codec, codec.cycle_time_s("VehicleState"), faults=faults)
@@ -202,7 +209,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot, plant_cfg: PlantConf
                 stack.callback(video.close)
                 sink = _with_video(sink, video, pilot)
             result = drive(plant, run.route, pilot, RoadSurface(run.layout), out / "series.csv", actuation, drive_cfg,
-                           frame_sink=sink)
+                           frame_sink=sink, route_service=routes)
     extra = {"layout": run.layout.name, "route": config.route, "pilot": config.pilot, "ecu": config.ecu,
              "bus": bus_desc, "clock": config.clock}
     if faults is not None:
@@ -213,11 +220,17 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot, plant_cfg: PlantConf
                              "period_jitter_p99_ms": float(np.percentile(periods, 99) * 1e3)}
     if hasattr(pilot, "results"):
         extra.update(pilot.results(out))
+    write_json(out / "route_requests.json", routes.to_dict())
+    extra["route_requests"] = {"answered": len(routes.decisions),
+                               "accepted": sum(1 for _, d in routes.decisions if d.accepted)}
     summary_json = write_json(out / "summary.json", {**result.summary.to_dict(), **extra})
     events_json = write_json(out / "events.json", [e.to_dict() for e in result.events])
     series = read_time_series(result.series_path)
     speed_png = speed_figure(series, out / "speed.png", title)
-    path_png = render_picture(run.layout, out / "path.png", overlay=lambda c: path_overlay(c, series))
+    def overlay(canvas: Canvas) -> None:
+        path_overlay(canvas, series)
+        draw_route_requests(canvas, [d for _, d in routes.decisions])
+    path_png = render_picture(run.layout, out / "path.png", overlay=overlay)
     return DrivenRun(result, summary_json, events_json, speed_png, path_png, bus_desc)
 
 
@@ -252,6 +265,15 @@ def draw_route(canvas: Canvas, route: Route) -> None:
         i = min(i, len(route.s) - 1)
         canvas.dot((route.x[i], route.y[i]), 6, rgb)
         canvas.text((route.x[i] + 0.08, route.y[i] + 0.08), f"{n} {ins.kind.name}", rgb)
+
+
+def draw_route_requests(canvas: Canvas, decisions) -> None:
+    """The command centre's goals: green accepted, grey rejected, labelled R<id>."""
+    for d in decisions:
+        rgb = (40, 200, 80) if d.accepted else (150, 150, 150)
+        canvas.dot(d.request.goal, 7, rgb)
+        canvas.text((d.request.goal[0] + 0.08, d.request.goal[1] + 0.08),
+                    f"R{d.request.request_id}" + ("" if d.accepted else f" {d.reason.name}"), rgb)
 
 
 def format_route(route: Route) -> str:

@@ -27,7 +27,7 @@ import numpy as np
 from nets.dataset import to_net_input
 from nets.inference import BehaviorNetworks
 from nets.weights import read_manifest, runtime_camera_settings
-from selector.behavior_selector import BehaviorSelector, NetOutput
+from selector.behavior_selector import BehaviorSelector, NetOutput, SelectorRoute
 from selector.behaviors import Behavior
 from selector.command import DriveCommand
 from selector.interface import VehicleState, interfaces_from_networks_manifest
@@ -86,6 +86,17 @@ class SelectorPilot:
         self._compute_s.append(time.perf_counter() - t0)
         self._last = (cmd, plan)
         return cmd
+
+    @property
+    def stop_decel(self) -> float:
+        """The braking the selector plans to stop with (route requests: GOAL_TOO_CLOSE)."""
+        return float(self.selector.config.stop_decel or 1.5)
+
+    def replace_route(self, route, speed: float) -> None:
+        """Drive `route` from now on (a command centre's new destination); `speed` is not needed:
+        the selector's windows do not depend on it."""
+        del speed
+        self.selector.replace_route(SelectorRoute.from_route(route, self.selector.config))
 
     def extra_row(self) -> dict:
         cmd, plan = self._last

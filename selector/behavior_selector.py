@@ -338,6 +338,14 @@ def command(p: SelectionPlan, outputs: Mapping[Behavior, Any]) -> DriveCommand:
     return DriveCommand(max(speed, 0.0), steering, p.current, c)
 
 
+def rerouted(state: SelectorState) -> SelectorState:
+    """The state to continue with on a new route: the behaviour in control and the switch log
+    stay (the next cycle's switch, if the new route's window differs, is logged as one); what
+    indexes the old route's windows (interface stage, handover hold, latched Transition Distance)
+    goes."""
+    return SelectorState(current=state.current, switches=state.switches)
+
+
 RunNetworks = Callable[[frozenset[Behavior]], Mapping[Behavior, Any]]
 
 
@@ -370,6 +378,11 @@ class BehaviorSelector:
         """Plan, evaluate exactly ``plan.networks`` with ``run_networks``, command."""
         p = self.plan(s, vehicle, t)
         return command(p, run_networks(p.networks)), p
+
+    def replace_route(self, route: SelectorRoute) -> None:
+        """Drive `route` from now on (a new destination mid-run): see `rerouted`."""
+        self.route = route
+        self.state = rerouted(self.state)
 
     @property
     def switches(self) -> tuple[SwitchRecord, ...]:

@@ -35,6 +35,18 @@ class RoutingError(Exception):
     """A route cannot be planned: a pose is off every road, or the goal is unreachable."""
 
 
+class OffRoadError(RoutingError):
+    """The start pose (``which == "start"``) or the goal (``"goal"``) is on no drivable lane."""
+
+    def __init__(self, which: str, message: str) -> None:
+        self.which = which
+        super().__init__(message)
+
+
+class UnreachableError(RoutingError):
+    """Start and goal are on lanes, but no lane path leads from the one to the other."""
+
+
 class InstructionKind(enum.Enum):
     """What the route asks the driver to do. Follow Lane is implicit: it is never listed."""
 

@@ -53,8 +53,8 @@ import numpy as np
 
 from .lane_graph import DEFAULT_DRIVABLE_TYPES, LaneGraph, LaneKey, LaneNode, build_lane_graph
 from .opendrive import OpenDriveError, OpenDriveMap, read_opendrive
-from .route import (DrivingInstruction, InstructionKind, Route, RoutePiece, RoutingError,
-                    project_onto_polyline, wrap_angle)
+from .route import (DrivingInstruction, InstructionKind, OffRoadError, Route, RoutePiece, RoutingError,
+                    UnreachableError, project_onto_polyline, wrap_angle)
 
 __all__ = ["LanePosition", "RoutePlanner", "derive_instructions", "main"]
 
@@ -199,8 +199,8 @@ class RoutePlanner:
             near = self._nearest_anywhere(x, y)
             direction = ("" if math.cos(yaw - near.heading) > 0.0 or not self._accepts(near)
                          else " (it runs the other way)")
-            raise RoutingError(
-                f"start ({x:g}, {y:g}, {math.degrees(yaw):g} deg) is off every road: nearest "
+            raise OffRoadError(
+                "start", f"start ({x:g}, {y:g}, {math.degrees(yaw):g} deg) is off every road: nearest "
                 f"lane is road {near.key.road_id} lane {near.key.lane_id} at "
                 f"{near.distance:.3f} m{direction}")
         return _plausible(ok)
@@ -209,8 +209,8 @@ class RoutePlanner:
         ok = [p for p in self.locate(x, y) if self._accepts(p)]
         if not ok:
             near = self._nearest_anywhere(x, y)
-            raise RoutingError(
-                f"goal ({x:g}, {y:g}) is off every road: nearest lane is road "
+            raise OffRoadError(
+                "goal", f"goal ({x:g}, {y:g}) is off every road: nearest lane is road "
                 f"{near.key.road_id} lane {near.key.lane_id} at {near.distance:.3f} m")
         return _plausible(ok)
 
@@ -220,7 +220,8 @@ class RoutePlanner:
              turn_max_radius: float | None = None) -> Route:
         """Shortest route from ``start`` = (x, y, yaw_rad) to ``goal`` = (x, y).
 
-        Raises :class:`RoutingError` when a pose is off every road or the goal is unreachable.
+        Raises :class:`OffRoadError` (a :class:`RoutingError`) when a pose is off every road,
+        :class:`UnreachableError` when the goal's lane cannot be reached.
         """
         sx, sy, syaw = (float(v) for v in start)
         gx, gy = (float(v) for v in goal)
@@ -232,7 +233,7 @@ class RoutePlanner:
                 if best is None or cost < best[0] - 1e-9:
                     best = (cost, path, origin, target)
         if best is None:
-            raise RoutingError(
+            raise UnreachableError(
                 f"no route from road {starts[0].key.road_id} lane {starts[0].key.lane_id} "
                 f"(section {starts[0].key.section_index}) to road {goals[0].key.road_id} lane "
                 f"{goals[0].key.lane_id} (section {goals[0].key.section_index}): the goal lane "

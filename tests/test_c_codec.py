@@ -252,7 +252,8 @@ def test_ecu_build_agrees_with_the_python_codec(ecu_build):
     """`make ecu-c`'s build: the C side unpacks what the ECU receives, packs what it sends."""
     assert ecu_build.directions == {"DriveCommand": (False, True), "VehicleState": (False, True),
                                     "ActuatorCommand": (True, False), "EcuStatus": (True, False),
-                                    "EcuControl": (False, True)}
+                                    "EcuControl": (False, True),
+                                    "RouteRequest": (False, False), "RouteStatus": (False, False)}
     rng = random.Random(7)
     assert _check_python_to_c(ecu_build, rng, SAMPLES) == 3 * SAMPLES
     assert _check_c_to_python(ecu_build, rng, SAMPLES) == 2 * SAMPLES
@@ -260,8 +261,8 @@ def test_ecu_build_agrees_with_the_python_codec(ecu_build):
 
 def test_every_message_both_ways_agrees_with_the_python_codec(all_build):
     rng = random.Random(11)
-    assert _check_python_to_c(all_build, rng, SAMPLES) == 5 * SAMPLES
-    assert _check_c_to_python(all_build, rng, SAMPLES) == 5 * SAMPLES
+    assert _check_python_to_c(all_build, rng, SAMPLES) == len(CODEC.db.messages) * SAMPLES
+    assert _check_c_to_python(all_build, rng, SAMPLES) == len(CODEC.db.messages) * SAMPLES
 
 
 def test_c_encoder_rounds_like_the_python_codec(ecu_build):

@@ -55,6 +55,14 @@ LAYOUT = {
     "EcuControl": (0x140, None, {
         "EcuControl_CRC": (0, 8, False, 1), "EcuControl_Counter": (8, 4, False, 1),
         "ArmRequest": (12, 1, False, 1), "ClockMode": (13, 2, False, 1)}),
+    "RouteRequest": (0x150, None, {
+        "RouteRequest_CRC": (0, 8, False, 1), "RouteRequest_Counter": (8, 4, False, 1),
+        "RequestId": (16, 8, False, 1), "GoalX": (24, 16, True, 0.001), "GoalY": (40, 16, True, 0.001)}),
+    "RouteStatus": (0x151, 0.100, {
+        "RouteStatus_CRC": (0, 8, False, 1), "RouteStatus_Counter": (8, 4, False, 1),
+        "RouteState": (12, 4, False, 1), "AnsweredRequestId": (16, 8, False, 1),
+        "RequestResult": (24, 4, False, 1), "RouteRejectReason": (28, 4, False, 1),
+        "DistanceToGoal": (32, 16, False, 0.01), "InstructionsLeft": (48, 8, False, 1)}),
 }
 RANGES = {  # physical [min, max] from the brief
     "TargetSpeed": (0, 4.0), "SteeringAngle": (-0.6, 0.6), "Behavior": (0, 5), "Blend": (0, 1),
@@ -62,6 +70,9 @@ RANGES = {  # physical [min, max] from the brief
     "CycleEcho": (0, 255), "WheelSpeedTarget": (-4, 4), "SteeringServoTarget": (-0.6, 0.6),
     "EcuMode": (0, 3), "EcuState": (0, 3), "FaultFlags": (0, 15), "RejectReason": (0, 6),
     "RejectCount": (0, 2**32 - 1), "ArmRequest": (0, 1), "ClockMode": (0, 1),
+    "RequestId": (1, 255), "GoalX": (-32, 32), "GoalY": (-32, 32), "RouteState": (0, 3),
+    "AnsweredRequestId": (0, 255), "RequestResult": (0, 2), "RouteRejectReason": (0, 4),
+    "DistanceToGoal": (0, 655.35), "InstructionsLeft": (0, 255),
 }
 NAMES = list(LAYOUT)
 
@@ -119,7 +130,7 @@ def valid_signals(codec: Codec, name: str) -> dict[str, float]:
 def test_dbc_loads_strict_with_cantools():
     db = cantools.database.load_file(DEFAULT_DBC_PATH, strict=True)
     assert sorted(m.name for m in db.messages) == sorted(NAMES)
-    assert sorted(n.name for n in db.nodes) == ["ACTUATOR_ECU", "PILOT", "PLANT"]
+    assert sorted(n.name for n in db.nodes) == ["ACTUATOR_ECU", "COMMAND_CENTRE", "PILOT", "PLANT"]
 
 
 def test_cantools_dump_is_clean():
@@ -150,9 +161,11 @@ def test_messages_ids_senders_layout(codec, name):
     for sig in codec.signal_names(name):
         assert codec.limits(sig) == pytest.approx(RANGES[sig]), sig
     senders = {"DriveCommand": "PILOT", "EcuControl": "PILOT", "VehicleState": "PLANT",
-               "ActuatorCommand": "ACTUATOR_ECU", "EcuStatus": "ACTUATOR_ECU"}
+               "ActuatorCommand": "ACTUATOR_ECU", "EcuStatus": "ACTUATOR_ECU",
+               "RouteRequest": "COMMAND_CENTRE", "RouteStatus": "PILOT"}
     receivers = {"DriveCommand": "ACTUATOR_ECU", "EcuControl": "ACTUATOR_ECU", "VehicleState": "ACTUATOR_ECU",
-                 "ActuatorCommand": "PLANT", "EcuStatus": "PILOT"}
+                 "ActuatorCommand": "PLANT", "EcuStatus": "PILOT",
+                 "RouteRequest": "PILOT", "RouteStatus": "COMMAND_CENTRE"}
     assert msg.senders == [senders[name]]
     assert all(s.receivers == [receivers[name]] for s in msg.signals)
 
@@ -172,13 +185,17 @@ def test_e2e_attributes(codec):
     assert all(0 < i <= 0xFFFF for i in ids.values())
     # sharing the high byte guarantees no two IDs ever give the same CRC (see test_e2e)
     assert len({i >> 8 for i in ids.values()}) == 1 and len({i & 0xFF for i in ids.values()}) == len(ids)
-    assert all(codec.max_delta_counter(name) == 1 for name in NAMES)
+    # RouteRequest is an event message from a tool that may restart: any forward jump is new data
+    assert all(codec.max_delta_counter(name) == (14 if name == "RouteRequest" else 1) for name in NAMES)
     assert 1 <= codec.watchdog_cycles() <= 5
     assert codec.watchdog_cycles("DriveCommand") == 5
     assert codec.attribute("EcuControl", "GenMsgSendType") == 1  # Spontan (event)
     assert codec.attribute("EcuControl", "GenMsgCycleTimeFast") == 100
     assert codec.db.get_message_by_name("EcuControl").send_type == "Spontan"
-    assert all(codec.db.get_message_by_name(n).send_type == "Cyclic" for n in NAMES if n != "EcuControl")
+    assert codec.attribute("RouteRequest", "GenMsgCycleTimeFast") == 100  # repeated until answered
+    events = ("EcuControl", "RouteRequest")
+    assert all(codec.db.get_message_by_name(n).send_type == "Spontan" for n in events)
+    assert all(codec.db.get_message_by_name(n).send_type == "Cyclic" for n in NAMES if n not in events)
     assert codec.db.dbc.attributes["Baudrate"].value == 500000
 
 

@@ -26,10 +26,11 @@ from bench.child import ChildProcess
 from bench.config import RunConfig
 from bench.drive import drive
 from bench.ecu_link import CanEcu, EcuLost, InProcessEcu
-from bench.expert import ExpertDriver
+from bench.expert import ExpertConfig, ExpertDriver
 from bench.faults import FaultConfig, make_injector
 from bench.metrics import EventKind
 from bench.plant import Plant, PlantConfig
+from bench.route_link import RouteService
 from bench.run import drive_expert, prepare
 from bench.signals import VehicleState
 from can_dbc.codec import Codec, EcuState, RejectReason
@@ -81,7 +82,8 @@ def test_bus_and_in_process_ecu_send_the_same_frames(tmp_path):
     codec = Codec()
     inproc = InProcessEcu(codec)
     with Plant(run.layout, PlantConfig(control_hz=100)) as plant:
-        drive(plant, run.route, ExpertDriver(run.route), RoadSurface(run.layout), tmp_path / "s.csv", inproc)
+        drive(plant, run.route, ExpertDriver(run.route), RoadSurface(run.layout), tmp_path / "s.csv", inproc,
+              route_service=RouteService(codec, run.planner, ExpertConfig().decel))  # the pilot's RouteStatus too
     in_process = [f"{m.arbitration_id:03X}#{bytes(m.data).hex().upper()}" for m in inproc.frames]
     assert on_bus == in_process
 

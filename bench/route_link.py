@@ -1,0 +1,220 @@
+"""Route requests on the bus: the command centre's frames and the pilot's side of them.
+
+Two nodes of the DBC meet here (`can_dbc/selector_bench.dbc`, RouteRequest and RouteStatus):
+  - COMMAND_CENTRE (`CommandCentreNode`): encodes RouteRequest, decodes RouteStatus. Used by the
+    command-centre tool (`python -m bench command-centre`) and by a run's scripted requests
+    (`RunConfig.route_requests`, `ScriptedCommandCentre`).
+  - PILOT (`RouteService`): every pilot cycle of a run it takes the RouteRequest frames that came
+    in (E2E-checked: a bad CRC or a repeated counter is dropped and counted), answers each new
+    request with `selector.route_requests.decide` and a RouteStatus frame at once, answers a
+    repetition of the request it last answered again without replanning, and sends RouteStatus
+    every GenMsgCycleTime (100 ms) with the route's state, the distance to the goal and the
+    instructions left. An accepted request hands the drive loop a new route.
+Everything goes through the DBC (cantools); nothing here packs bits.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import Counter as Tally
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import can
+
+from can_dbc.codec import Codec, FrameRejected, reject_reason_for
+from can_dbc.e2e import E2EChecker
+from selector.route import Route
+from selector.route_requests import (RequestResult, RouteDecision, RouteRejectReason, RouteRequest, RouteState,
+                                     decide)
+from selector.route_tracker import RouteProgress
+
+
+class _Counter:
+    def __init__(self, start: int = 0) -> None:
+        self.value = start % 15
+
+    def next(self) -> int:
+        v = self.value
+        self.value = (self.value + 1) % 15
+        return v
+
+
+@dataclass(frozen=True)
+class RouteStatusFrame:
+    """A decoded RouteStatus."""
+
+    state: RouteState
+    answered_id: int
+    result: RequestResult
+    reason: RouteRejectReason
+    distance_to_goal: float
+    instructions_left: int
+
+    def describe(self) -> str:
+        answer = "" if self.answered_id == 0 else (
+            f"; request {self.answered_id} {self.result.name}"
+            + (f" ({self.reason.name})" if self.result is RequestResult.REJECTED else ""))
+        return (f"{self.state.name}, {self.distance_to_goal:.2f} m to the goal, "
+                f"{self.instructions_left} instruction(s) left{answer}")
+
+
+class CommandCentreNode:
+    """The COMMAND_CENTRE node's frames: RouteRequest out, RouteStatus in."""
+
+    def __init__(self, codec: Codec, counter_start: int = 0) -> None:
+        self.codec = codec
+        self._counter = _Counter(counter_start)
+        self.status_id = codec.frame_id("RouteStatus")
+
+    def request(self, req: RouteRequest) -> can.Message:
+        return self.codec.encode("RouteRequest", {"RequestId": int(req.request_id), "GoalX": float(req.goal[0]),
+                                                  "GoalY": float(req.goal[1])}, self._counter.next())
+
+    def status(self, msg: can.Message) -> RouteStatusFrame | None:
+        """The RouteStatus in `msg` (None for any other frame or a broken one)."""
+        if msg.arbitration_id != self.status_id or msg.is_extended_id:
+            return None
+        try:
+            sig = self.codec.decode(msg).signals
+        except FrameRejected:
+            return None
+        return RouteStatusFrame(RouteState(int(sig["RouteState"])), int(sig["AnsweredRequestId"]),
+                                RequestResult(int(sig["RequestResult"])), RouteRejectReason(int(sig["RouteRejectReason"])),
+                                float(sig["DistanceToGoal"]), int(sig["InstructionsLeft"]))
+
+
+_SCRIPT_ITEM = re.compile(r"^\s*(?P<t>[-+0-9.eE]+)\s*@\s*(?P<x>[-+0-9.eE]+)\s*,\s*(?P<y>[-+0-9.eE]+)\s*$")
+
+
+def parse_route_requests(text: str) -> tuple[tuple[float, RouteRequest], ...]:
+    """`"T@X,Y; T@X,Y"` -> ((T, RouteRequest(1, (X, Y))), ...): requests at run time T (s), ids
+    1, 2, ... in the order written. Raises ValueError naming the bad item."""
+    items = [s for s in re.split(r"[;\n]", text) if s.strip()]
+    out = []
+    for n, item in enumerate(items, start=1):
+        m = _SCRIPT_ITEM.match(item)
+        if m is None:
+            raise ValueError(f"route request {n} {item.strip()!r}: expected T@X,Y (run time in s, goal in m), "
+                             f"e.g. 4.0@3.5,0.25")
+        t, x, y = (float(m[k]) for k in ("t", "x", "y"))
+        if not all(math.isfinite(v) for v in (t, x, y)) or t < 0:
+            raise ValueError(f"route request {n} {item.strip()!r}: time must be >= 0 and all values finite")
+        if n > 255:
+            raise ValueError("at most 255 route requests per run (RequestId is 1..255)")
+        out.append((t, RouteRequest(n, (x, y))))
+    return tuple(sorted(out, key=lambda item: item[0]))
+
+
+class ScriptedCommandCentre:
+    """The command centre of a run's `route_requests`: each request's frame when its time has come.
+
+    Deterministic in lockstep: the frame is due at a plant time, not a wall-clock one."""
+
+    def __init__(self, codec: Codec, script: Sequence[tuple[float, RouteRequest]]) -> None:
+        self.node = CommandCentreNode(codec)
+        self._pending = list(script)
+
+    def due(self, t: float) -> list[can.Message]:
+        out = []
+        while self._pending and self._pending[0][0] <= t + 1e-9:
+            out.append(self.node.request(self._pending.pop(0)[1]))
+        return out
+
+
+@dataclass
+class RouteService:
+    """The pilot's route handling during a run; see the module docstring.
+
+    `planner`: the run's `RoutePlanner`; `decel`: the braking the pilot plans to stop with
+    (for GOAL_TOO_CLOSE)."""
+
+    codec: Codec
+    planner: object
+    decel: float
+    script: ScriptedCommandCentre | None = None  # the run's own command centre, if it has scripted requests
+    decisions: list[tuple[float, RouteDecision]] = field(default_factory=list)
+    dropped: Tally = field(default_factory=Tally)  # RouteRequest frames not used, by reason
+
+    def __post_init__(self) -> None:
+        self._request_id = self.codec.frame_id("RouteRequest")
+        self._checker = E2EChecker(self.codec.max_delta_counter("RouteRequest"))
+        self._counter = _Counter()
+        period = self.codec.cycle_time_s("RouteStatus")
+        self._period = period if period else 0.1
+        self._next_status_t = 0.0
+        self._last: RouteDecision | None = None
+
+    def wants(self, msg: can.Message) -> bool:
+        """Whether `msg` is for this node (RouteRequest)."""
+        return msg.arbitration_id == self._request_id and not msg.is_extended_id
+
+    def _take(self, msg: can.Message) -> RouteRequest | None:
+        try:
+            decoded = self.codec.decode(msg)
+        except FrameRejected as exc:
+            self.dropped[exc.reason.name] += 1
+            return None
+        reason = reject_reason_for(self._checker.check(decoded.counter, decoded.crc_ok))
+        if reason is not None:
+            self.dropped[reason.name] += 1
+            return None
+        sig = decoded.signals
+        return RouteRequest(int(sig["RequestId"]), (float(sig["GoalX"]), float(sig["GoalY"])))
+
+    def cycle(self, t: float, frames: Sequence[can.Message], pose: tuple[float, float, float], speed: float,
+              route: Route, progress: RouteProgress) -> tuple[list[can.Message], RouteDecision | None]:
+        """This pilot cycle's frames to send (the scripted command centre's RouteRequests, if due,
+        then RouteStatus), and a new accepted decision (if any).
+
+        Of several new requests in one cycle the last one wins (each is answered). Scripted
+        requests go on the bus like any other and are taken here as they are sent (a bus does
+        not hand a sender its own frames back)."""
+        out: list[can.Message] = self.script.due(t) if self.script is not None else []
+        frames = [*frames, *out]
+        accepted: RouteDecision | None = None
+        for msg in frames:
+            if not self.wants(msg):
+                continue
+            req = self._take(msg)
+            if req is None:
+                continue
+            if self._last is not None and req.request_id == self._last.request.request_id:
+                pass  # a repetition (the sender has not seen our answer yet): answer again, same result
+            else:
+                d = decide(self.planner, req, pose, speed, decel=self.decel)
+                self.decisions.append((t, d))
+                self._last = d
+                if d.accepted:
+                    accepted = d
+                    route = d.route  # the status below describes the new route
+                    progress = None
+            out.append(self._status(RouteState.DRIVING, route, progress))
+        answered = any(m.arbitration_id != self._request_id for m in out)
+        if t + 1e-9 >= self._next_status_t and not answered:  # an answer is also this period's status
+            out.append(self._status(RouteState.DRIVING, route, progress))
+            answered = True
+        if answered:
+            self._next_status_t = t + self._period
+        return out, accepted
+
+    def final(self, arrived: bool, route: Route, progress: RouteProgress | None) -> can.Message:
+        """The RouteStatus after the run: ARRIVED or ABORTED."""
+        return self._status(RouteState.ARRIVED if arrived else RouteState.ABORTED, route, progress)
+
+    def _status(self, state: RouteState, route: Route, progress: RouteProgress | None) -> can.Message:
+        s = progress.s if progress is not None else 0.0
+        last = self._last
+        return self.codec.encode("RouteStatus", {
+            "RouteState": int(state),
+            "AnsweredRequestId": last.request.request_id if last else 0,
+            "RequestResult": int(last.result) if last else int(RequestResult.NONE),
+            "RouteRejectReason": int(last.reason) if last else int(RouteRejectReason.NONE),
+            "DistanceToGoal": self.codec.clip("DistanceToGoal", max(route.length - s, 0.0)),
+            "InstructionsLeft": min(sum(1 for i in route.instructions if i.s_end >= s - 1e-9), 255),
+        }, self._counter.next())
+
+    def to_dict(self) -> dict:
+        return {"requests": [{"t": t, **d.to_dict()} for t, d in self.decisions],
+                "dropped_frames": dict(self.dropped)}

@@ -1,0 +1,129 @@
+"""Route requests from the remote command centre: may the car take this new destination, and how.
+
+In the paper the route planner gets its start and destination from a remote command centre. A
+request here names a goal (x, y) on the map and an id; the car answers it from where it is:
+
+    decision = decide(planner, RouteRequest(7, (3.5, 1.5)), pose=(x, y, yaw), speed=v,
+                      decel=1.5)
+    decision.result      # RequestResult.ACCEPTED, decision.route: the route to drive from now on
+                         # or REJECTED with decision.reason, and the car keeps its route
+
+Rules (the reason codes are the DBC's RouteStatus.RouteRejectReason):
+  * the route starts at the car's current pose, projected onto the lane it drives on (the
+    planner's start rule: heading within 90 degrees, within the lane's lateral tolerance);
+    no such lane -> VEHICLE_OFF_ROAD;
+  * the goal is projected onto the nearest lane (either direction); none -> GOAL_OFF_ROAD;
+  * no lane path from the car's lane to the goal's -> UNREACHABLE;
+  * the route is shorter than the car needs to stop from its speed (v^2 / (2 decel) plus a
+    margin) -> GOAL_TOO_CLOSE: accepting it would mean overshooting the goal, so the car keeps
+    its route and the command centre may ask for a goal further on.
+Pure: a function of the planner (an immutable map query), the request and the vehicle state.
+Which requests reach `decide` (E2E checks, repetitions of the request last answered) is the
+receiver's business (`bench.route_link`).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from .route import OffRoadError, Route, UnreachableError
+
+__all__ = ["RequestResult", "RouteDecision", "RouteRejectReason", "RouteRequest", "RouteState",
+           "decide", "stopping_distance"]
+
+#: Added to the braking distance before a route counts as long enough to stop on (m): the
+#: speed loop's lag and the 20 ms command cycle.
+STOP_MARGIN = 0.1
+
+
+class RequestResult(enum.IntEnum):
+    """Mirrors the DBC value table of RouteStatus.RequestResult."""
+
+    NONE = 0
+    ACCEPTED = 1
+    REJECTED = 2
+
+
+class RouteRejectReason(enum.IntEnum):
+    """Mirrors the DBC value table of RouteStatus.RouteRejectReason."""
+
+    NONE = 0
+    GOAL_OFF_ROAD = 1
+    UNREACHABLE = 2
+    VEHICLE_OFF_ROAD = 3
+    GOAL_TOO_CLOSE = 4
+
+
+class RouteState(enum.IntEnum):
+    """Mirrors the DBC value table of RouteStatus.RouteState."""
+
+    IDLE = 0
+    DRIVING = 1
+    ARRIVED = 2
+    ABORTED = 3
+
+
+@dataclass(frozen=True)
+class RouteRequest:
+    request_id: int  # 1..255 (0 is the run's own route)
+    goal: tuple[float, float]  # world x, y (m)
+
+    def __post_init__(self) -> None:
+        if not 1 <= int(self.request_id) <= 255:
+            raise ValueError(f"request id must be 1..255, got {self.request_id!r}")
+        if not all(math.isfinite(float(v)) for v in self.goal):
+            raise ValueError(f"goal must be finite, got {self.goal!r}")
+
+
+@dataclass(frozen=True)
+class RouteDecision:
+    request: RouteRequest
+    result: RequestResult
+    reason: RouteRejectReason
+    route: Route | None  # the new route when accepted
+    detail: str  # one line for logs and events
+
+    @property
+    def accepted(self) -> bool:
+        return self.result is RequestResult.ACCEPTED
+
+    def to_dict(self) -> dict:
+        out = {"request_id": self.request.request_id, "goal": list(self.request.goal),
+               "result": self.result.name, "reason": self.reason.name, "detail": self.detail}
+        if self.route is not None:
+            out["route_length_m"] = self.route.length
+            out["instructions"] = [i.to_dict() for i in self.route.instructions]
+        return out
+
+
+def stopping_distance(speed: float, decel: float, margin: float = STOP_MARGIN) -> float:
+    """Distance to stop from `speed` braking at `decel` (m/s^2), plus `margin`."""
+    if not decel > 0:
+        raise ValueError(f"decel must be > 0, got {decel!r}")
+    return max(speed, 0.0) ** 2 / (2.0 * decel) + margin
+
+
+def decide(planner, request: RouteRequest, pose: tuple[float, float, float], speed: float, *,
+           decel: float, margin: float = STOP_MARGIN) -> RouteDecision:
+    """Accept `request` with the route from `pose` to its goal, or reject it with the reason.
+
+    `planner` is a `selector.route_planner.RoutePlanner` (anything with its `plan`)."""
+
+    def rejected(reason: RouteRejectReason, detail: str) -> RouteDecision:
+        return RouteDecision(request, RequestResult.REJECTED, reason, None, detail)
+
+    try:
+        route = planner.plan(pose, request.goal)
+    except OffRoadError as exc:
+        reason = RouteRejectReason.GOAL_OFF_ROAD if exc.which == "goal" else RouteRejectReason.VEHICLE_OFF_ROAD
+        return rejected(reason, str(exc))
+    except UnreachableError as exc:
+        return rejected(RouteRejectReason.UNREACHABLE, str(exc))
+    need = stopping_distance(speed, decel, margin)
+    if route.length < need:
+        return rejected(RouteRejectReason.GOAL_TOO_CLOSE,
+                        f"the goal is {route.length:.2f} m ahead; stopping from {speed:.2f} m/s needs {need:.2f} m")
+    return RouteDecision(request, RequestResult.ACCEPTED, RouteRejectReason.NONE, route,
+                         f"{route.length:.2f} m, {len(route.instructions)} instructions")

@@ -257,7 +257,7 @@ class ActuatorEcu:
             "EcuState": int(self.state),
             "FaultFlags": self.fault_flags,
             "RejectReason": int(reason),
-            "RejectCount": min(self.rejects[reason], 2 ** 32 - 1),
+            "RejectCount": self.rejects[reason] % 2 ** 32,  # wraps, as the DBC says
         }, self._out_counters["EcuStatus"].next())
 
     @property

@@ -224,3 +224,11 @@ def test_fuzz_100k_random_and_mutated_frames():
     for reason, count in expected.items():
         assert rig.ecu.rejects[reason] == count, (reason, rig.ecu.rejects[reason], count)
     assert sum(expected.values()) > 80_000
+
+
+def test_reject_count_wraps_at_32_bits_as_the_dbc_says():
+    rig = Rig()
+    rig.ecu.rejects[RejectReason.CRC_ERROR] = 2 ** 32 + 5  # as after 4.3 billion bad frames
+    rig.run(100, GO)
+    crc = [s["RejectCount"] for s in rig.status if s["RejectReason"] == RejectReason.CRC_ERROR]
+    assert crc and crc[-1] == 5

@@ -155,7 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
                                            "vcan0 if present, else the host-local udp_multicast bus)")
     s.add_argument("--bus-channel", help="python-can channel for --bus-interface")
     s.add_argument("--bus-run-id", help="host-local bus only: the run id its group and port come from (default: a "
-                                        "fresh one per run; give one to reach the run from another terminal, e.g. "
+                                        "fresh one per run, or with --ecu external $SELECTOR_BENCH_RUN_ID; give one "
+                                        "to reach the run from another terminal, e.g. "
                                         "`python -m bench command-centre --run-id ID`)")
     s.add_argument("--capture-formats", help="CAN log formats, comma-separated: log (always), asc, blf")
     s.add_argument("--clock", choices=("lockstep", "realtime"),

@@ -166,6 +166,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench command
         print(f"car      {first.describe()}")
         if args.after > 0:
             centre.wait_car_time(args.after, args.timeout + args.after * 10)
+        if args.request_id is not None and args.request_id == centre.last_status.answered_id:
+            print(f"error: the pilot has answered request {args.request_id} already; a new request takes a new id "
+                  f"(leave out --id for the next one)", file=sys.stderr)
+            return 2
         rid = args.request_id or (centre.last_status.answered_id % 255) + 1
         req = RouteRequest(rid, (gx, gy))
         print(f"request  {rid}: goal ({gx:g}, {gy:g})", flush=True)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Protocol
 
+import can
 import numpy as np
 
 from selector.command import DriveCommand
@@ -147,7 +148,7 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
         arrived = any(e.kind is EventKind.DESTINATION for e in detector.events)
         try:
             actuation.send_frames([route_service.final(arrived, route, progress)])
-        except Exception:  # the bus may be gone with the ECU; the run's result does not depend on it
+        except (can.CanError, OSError):  # the bus may be gone with the ECU; the run's result does not depend on it
             pass
     summary = summarise(read_time_series(series_path), detector.events, route.length)
     return DriveResult(summary, detector.events, Path(series_path), cycle + 1)

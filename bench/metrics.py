@@ -216,13 +216,17 @@ def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_leng
     else:
         reason = "did not reach the destination"
     n = len(t)
+    # After a command centre's new route, completion is of that route (progress restarts on it).
+    rerouted = [e.t for e in events if e.kind is EventKind.ROUTE_ACCEPTED]
+    on_last = t >= rerouted[-1] - 1e-9 if rerouted else np.ones(n, dtype=bool)
+    progress = np.asarray(series["progress"], dtype=float)[on_last]
     return Summary(
         success=success,
         reason=reason,
         time_to_destination=arrived.t if arrived else None,
         duration=float(t[-1]) if n else 0.0,
         route_length=route_length,
-        completion_pct=float(100.0 * np.clip(np.max(series["progress"]), 0, 1)) if n else 0.0,
+        completion_pct=float(100.0 * np.clip(np.max(progress), 0, 1)) if progress.size else 0.0,
         rms_lateral_offset=float(np.sqrt(np.mean(lateral ** 2))) if n else 0.0,
         max_lateral_offset=float(np.max(np.abs(lateral))) if n else 0.0,
         lane_departures=kinds.count(EventKind.LANE_DEPARTURE),

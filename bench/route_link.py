@@ -22,11 +22,12 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import can
+import numpy as np
 
 from can_dbc.codec import Codec, FrameRejected, reject_reason_for
-from can_dbc.e2e import E2EChecker
-from selector.route import Route
-from selector.route_requests import (RequestResult, RouteDecision, RouteRejectReason, RouteRequest, RouteState,
+from can_dbc.e2e import E2EChecker, next_counter
+from selector.route import InstructionKind, Route
+from selector.route_requests import (Anchor, RequestResult, RouteDecision, RouteRejectReason, RouteRequest, RouteState,
                                      decide)
 from selector.route_tracker import RouteProgress
 
@@ -36,9 +37,30 @@ class _Counter:
         self.value = start % 15
 
     def next(self) -> int:
-        v = self.value
-        self.value = (self.value + 1) % 15
+        v, self.value = self.value, next_counter(self.value)
         return v
+
+
+def _lane_at(route: Route, s: float) -> tuple[str, int, int] | None:
+    """(road id, lane section index, lane id) of the route piece at `s`: a new route starts on it
+    (inside a junction every connecting lane overlaps the car's at first)."""
+    if not route.pieces:
+        return None
+    piece = next((p for p in route.pieces if p.route_s_start - 1e-9 <= s < p.route_s_end - 1e-9), route.pieces[-1])
+    return piece.road_id, piece.section_index, piece.lane_id
+
+
+def anchor_for(route: Route, progress: RouteProgress | None) -> Anchor | None:
+    """The new route's start when the car is inside a manoeuvre of `route` (see `Anchor`), else None."""
+    if progress is None:
+        return None
+    s = progress.s
+    ins = next((i for i in route.instructions if i.s_start <= s < i.s_end and i.kind is not InstructionKind.STOP), None)
+    if ins is None:
+        return None
+    i = min(int(np.searchsorted(route.s, ins.s_start)), len(route.s) - 1)
+    pose = (float(route.x[i]), float(route.y[i]), float(route.heading[i]))
+    return Anchor(pose, s - float(route.s[i]), _lane_at(route, float(route.s[i])))
 
 
 @dataclass(frozen=True)
@@ -88,11 +110,16 @@ class CommandCentreNode:
 _SCRIPT_ITEM = re.compile(r"^\s*(?P<t>[-+0-9.eE]+)\s*@\s*(?P<x>[-+0-9.eE]+)\s*,\s*(?P<y>[-+0-9.eE]+)\s*$")
 
 
-def parse_route_requests(text: str) -> tuple[tuple[float, RouteRequest], ...]:
+def parse_route_requests(text: str, codec: Codec | None = None) -> tuple[tuple[float, RouteRequest], ...]:
     """`"T@X,Y; T@X,Y"` -> ((T, RouteRequest(1, (X, Y))), ...): requests at run time T (s), ids
-    1, 2, ... in the order written. Raises ValueError naming the bad item."""
+    1, 2, ... in time order. Goals must lie in the DBC's GoalX/GoalY range (`codec`, default the
+    bench's DBC). Raises ValueError naming the bad item."""
     items = [s for s in re.split(r"[;\n]", text) if s.strip()]
-    out = []
+    if not items:
+        return ()
+    codec = codec or Codec()
+    (x_lo, x_hi), (y_lo, y_hi) = codec.limits("GoalX"), codec.limits("GoalY")
+    timed = []
     for n, item in enumerate(items, start=1):
         m = _SCRIPT_ITEM.match(item)
         if m is None:
@@ -101,10 +128,14 @@ def parse_route_requests(text: str) -> tuple[tuple[float, RouteRequest], ...]:
         t, x, y = (float(m[k]) for k in ("t", "x", "y"))
         if not all(math.isfinite(v) for v in (t, x, y)) or t < 0:
             raise ValueError(f"route request {n} {item.strip()!r}: time must be >= 0 and all values finite")
+        if not (x_lo <= x <= x_hi and y_lo <= y <= y_hi):
+            raise ValueError(f"route request {n} {item.strip()!r}: goal outside the DBC's range "
+                             f"[{x_lo:g}, {x_hi:g}] x [{y_lo:g}, {y_hi:g}] m")
         if n > 255:
             raise ValueError("at most 255 route requests per run (RequestId is 1..255)")
-        out.append((t, RouteRequest(n, (x, y))))
-    return tuple(sorted(out, key=lambda item: item[0]))
+        timed.append((t, (x, y)))
+    timed.sort(key=lambda item: item[0])
+    return tuple((t, RouteRequest(n, goal)) for n, (t, goal) in enumerate(timed, start=1))
 
 
 class ScriptedCommandCentre:
@@ -150,13 +181,16 @@ class RouteService:
         """Whether `msg` is for this node (RouteRequest)."""
         return msg.arbitration_id == self._request_id and not msg.is_extended_id
 
-    def _take(self, msg: can.Message) -> RouteRequest | None:
+    def _take(self, msg: can.Message, own: bool = False) -> RouteRequest | None:
+        """The request in `msg`, or None (dropped and counted). `own`: a frame this process sent
+        (the scripted command centre): decoded, but not put through the live sender's counter
+        check, which a second sender's counter would disturb."""
         try:
             decoded = self.codec.decode(msg)
         except FrameRejected as exc:
             self.dropped[exc.reason.name] += 1
             return None
-        reason = reject_reason_for(self._checker.check(decoded.counter, decoded.crc_ok))
+        reason = None if own else reject_reason_for(self._checker.check(decoded.counter, decoded.crc_ok))
         if reason is not None:
             self.dropped[reason.name] += 1
             return None
@@ -172,28 +206,32 @@ class RouteService:
         requests go on the bus like any other and are taken here as they are sent (a bus does
         not hand a sender its own frames back)."""
         out: list[can.Message] = self.script.due(t) if self.script is not None else []
-        frames = [*frames, *out]
+        arrived = [(m, False) for m in frames] + [(m, True) for m in out]
         accepted: RouteDecision | None = None
-        for msg in frames:
+        route_before, progress_before = route, progress
+        s = progress.s if progress is not None else 0.0
+        for msg, own in arrived:
             if not self.wants(msg):
                 continue
-            req = self._take(msg)
+            req = self._take(msg, own)
             if req is None:
                 continue
-            if self._last is not None and req.request_id == self._last.request.request_id:
+            if self._last is not None and req == self._last.request:
                 pass  # a repetition (the sender has not seen our answer yet): answer again, same result
             else:
-                d = decide(self.planner, req, pose, speed, decel=self.decel)
+                d = decide(self.planner, req, pose, speed, decel=self.decel,
+                           on_lane=_lane_at(route_before, s) if progress is not None else None,
+                           anchor=anchor_for(route_before, progress_before))
                 self.decisions.append((t, d))
                 self._last = d
                 if d.accepted:
                     accepted = d
-                    route = d.route  # the status below describes the new route
-                    progress = None
-            out.append(self._status(RouteState.DRIVING, route, progress))
+                    route = d.route  # the status below describes the new route, the car `behind` into it
+                    s = anchor.behind if (anchor := anchor_for(route_before, progress_before)) else 0.0
+            out.append(self._status(RouteState.DRIVING, route, s))
         answered = any(m.arbitration_id != self._request_id for m in out)
         if t + 1e-9 >= self._next_status_t and not answered:  # an answer is also this period's status
-            out.append(self._status(RouteState.DRIVING, route, progress))
+            out.append(self._status(RouteState.DRIVING, route, s))
             answered = True
         if answered:
             self._next_status_t = t + self._period
@@ -201,10 +239,10 @@ class RouteService:
 
     def final(self, arrived: bool, route: Route, progress: RouteProgress | None) -> can.Message:
         """The RouteStatus after the run: ARRIVED or ABORTED."""
-        return self._status(RouteState.ARRIVED if arrived else RouteState.ABORTED, route, progress)
+        return self._status(RouteState.ARRIVED if arrived else RouteState.ABORTED, route,
+                            progress.s if progress is not None else 0.0)
 
-    def _status(self, state: RouteState, route: Route, progress: RouteProgress | None) -> can.Message:
-        s = progress.s if progress is not None else 0.0
+    def _status(self, state: RouteState, route: Route, s: float) -> can.Message:
         last = self._last
         return self.codec.encode("RouteStatus", {
             "RouteState": int(state),

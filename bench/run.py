@@ -169,7 +169,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot, plant_cfg: PlantConf
     drive_cfg = DriveConfig(time_limit=config.time_limit)
     codec = Codec()
     script = parse_route_requests(config.route_requests)
-    routes = RouteService(codec, run.planner, float(getattr(pilot, "stop_decel", 1.5)),
+    routes = RouteService(codec, run.planner, float(pilot.stop_decel),
                           ScriptedCommandCentre(codec, script) if script else None)
     faults = make_injector(config.faults(), codec)
     realtime = None
@@ -237,9 +237,10 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot, plant_cfg: PlantConf
 def external_bus_config(config: RunConfig):
     """The bus of an external ECU: python-can's configuration (`--bus-interface`/`--bus-channel`,
     CAN_INTERFACE/CAN_CHANNEL/CAN_CONFIG, ~/can.conf), else vcan0, else the host-local bus of
-    SELECTOR_BENCH_RUN_ID (default "default": where `python -m bench.actuator_emulator` started
-    alone listens). No fresh run id: the ECU is already there."""
-    return resolve_bus_config(config.bus_interface or None, config.bus_channel or None)
+    `bus_run_id` or SELECTOR_BENCH_RUN_ID (default "default": where `python -m bench.actuator_emulator`
+    started alone listens). No fresh run id: the ECU is already there."""
+    return resolve_bus_config(config.bus_interface or None, config.bus_channel or None,
+                              run_id=config.bus_run_id or None)
 
 
 def _with_video(sink, video: RunVideo, pilot):

@@ -90,7 +90,10 @@ class SelectorPilot:
     @property
     def stop_decel(self) -> float:
         """The braking the selector plans to stop with (route requests: GOAL_TOO_CLOSE)."""
-        return float(self.selector.config.stop_decel or 1.5)
+        decel = self.selector.config.stop_decel
+        if decel is None:  # build_selector_pilot always sets it; a selector without one never brakes to a stop
+            raise ValueError("the selector config has no stop_decel: route requests need the braking to plan with")
+        return float(decel)
 
     def replace_route(self, route, speed: float) -> None:
         """Drive `route` from now on (a command centre's new destination); `speed` is not needed:

@@ -217,8 +217,13 @@ class RoutePlanner:
     # -- planning ----------------------------------------------------------------------------
 
     def plan(self, start: tuple[float, float, float], goal: tuple[float, float], *,
-             turn_max_radius: float | None = None) -> Route:
+             turn_max_radius: float | None = None,
+             prefer_lane: tuple[str, int, int] | None = None) -> Route:
         """Shortest route from ``start`` = (x, y, yaw_rad) to ``goal`` = (x, y).
+
+        ``prefer_lane`` = (road id, lane section index, lane id): the lane the car is known to be
+        on (a replan mid-route); where it is among the start's plausible lanes, the route starts
+        on it (inside a junction every connecting lane overlaps the car's at first).
 
         Raises :class:`OffRoadError` (a :class:`RoutingError`) when a pose is off every road,
         :class:`UnreachableError` when the goal's lane cannot be reached.
@@ -226,6 +231,9 @@ class RoutePlanner:
         sx, sy, syaw = (float(v) for v in start)
         gx, gy = (float(v) for v in goal)
         starts = self._start_candidates(sx, sy, syaw)
+        if prefer_lane is not None:
+            preferred = [p for p in starts if (p.key.road_id, p.key.section_index, p.key.lane_id) == tuple(prefer_lane)]
+            starts = preferred or starts
         goals = self._goal_candidates(gx, gy)
         best: tuple[float, list[LaneKey], LanePosition, LanePosition] | None = None
         for origin in starts:

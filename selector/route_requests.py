@@ -10,8 +10,9 @@ request here names a goal (x, y) on the map and an id; the car answers it from w
 
 Rules (the reason codes are the DBC's RouteStatus.RouteRejectReason):
   * the route starts at the car's current pose, projected onto the lane it drives on (the
-    planner's start rule: heading within 90 degrees, within the lane's lateral tolerance);
-    no such lane -> VEHICLE_OFF_ROAD;
+    planner's start rule: heading within 90 degrees, within the lane's lateral tolerance; the
+    lane of the route being driven where it is one of them, so a request inside a junction
+    keeps the connecting lane the car is on); no such lane -> VEHICLE_OFF_ROAD;
   * the goal is projected onto the nearest lane (either direction); none -> GOAL_OFF_ROAD;
   * no lane path from the car's lane to the goal's -> UNREACHABLE;
   * the route is shorter than the car needs to stop from its speed (v^2 / (2 decel) plus a
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 
 from .route import OffRoadError, Route, UnreachableError
 
-__all__ = ["RequestResult", "RouteDecision", "RouteRejectReason", "RouteRequest", "RouteState",
+__all__ = ["Anchor", "RequestResult", "RouteDecision", "RouteRejectReason", "RouteRequest", "RouteState",
            "decide", "stopping_distance"]
 
 #: Added to the braking distance before a route counts as long enough to stop on (m): the
@@ -105,25 +106,45 @@ def stopping_distance(speed: float, decel: float, margin: float = STOP_MARGIN) -
     return max(speed, 0.0) ** 2 / (2.0 * decel) + margin
 
 
+@dataclass(frozen=True)
+class Anchor:
+    """Where a new route starts when the car is in the middle of a manoeuvre: the manoeuvre's
+    start on the route being driven, `behind` metres back along it, on lane `lane` (road, lane
+    section, lane). Planning from there keeps the whole manoeuvre in the new route: a route
+    planned from mid-bend would see less than the 45 degrees that make a turn instruction, and
+    the selector would hand the rest of the turn to Follow Lane."""
+
+    pose: tuple[float, float, float]
+    behind: float
+    lane: tuple[str, int, int] | None = None
+
+
 def decide(planner, request: RouteRequest, pose: tuple[float, float, float], speed: float, *,
-           decel: float, margin: float = STOP_MARGIN) -> RouteDecision:
+           decel: float, margin: float = STOP_MARGIN, on_lane: tuple[str, int, int] | None = None,
+           anchor: Anchor | None = None) -> RouteDecision:
     """Accept `request` with the route from `pose` to its goal, or reject it with the reason.
 
-    `planner` is a `selector.route_planner.RoutePlanner` (anything with its `plan`)."""
+    `planner` is a `selector.route_planner.RoutePlanner` (anything with its `plan`); `on_lane`
+    the (road, lane section, lane) the car drives on, if known: the new route starts on it.
+    With an `anchor` the route starts there instead (the car is `anchor.behind` m into it)."""
 
     def rejected(reason: RouteRejectReason, detail: str) -> RouteDecision:
         return RouteDecision(request, RequestResult.REJECTED, reason, None, detail)
 
     try:
-        route = planner.plan(pose, request.goal)
+        if anchor is not None:
+            route = planner.plan(anchor.pose, request.goal, prefer_lane=anchor.lane)
+        else:
+            route = planner.plan(pose, request.goal, prefer_lane=on_lane)
     except OffRoadError as exc:
         reason = RouteRejectReason.GOAL_OFF_ROAD if exc.which == "goal" else RouteRejectReason.VEHICLE_OFF_ROAD
         return rejected(reason, str(exc))
     except UnreachableError as exc:
         return rejected(RouteRejectReason.UNREACHABLE, str(exc))
     need = stopping_distance(speed, decel, margin)
-    if route.length < need:
+    ahead = route.length - (anchor.behind if anchor is not None else 0.0)
+    if ahead < need:
         return rejected(RouteRejectReason.GOAL_TOO_CLOSE,
-                        f"the goal is {route.length:.2f} m ahead; stopping from {speed:.2f} m/s needs {need:.2f} m")
+                        f"the goal is {ahead:.2f} m ahead; stopping from {speed:.2f} m/s needs {need:.2f} m")
     return RouteDecision(request, RequestResult.ACCEPTED, RouteRejectReason.NONE, route,
                          f"{route.length:.2f} m, {len(route.instructions)} instructions")

@@ -123,11 +123,11 @@ def test_request_values_are_checked():
 # ---------------------------------------------------------------- the scripted requests
 
 def test_parse_route_requests():
-    script = parse_route_requests("5@1,2; 2.5@-3.5,0.25\n")
-    assert [(t, r.request_id, r.goal) for t, r in script] == [(2.5, 2, (-3.5, 0.25)), (5.0, 1, (1.0, 2.0))]
+    script = parse_route_requests("5@1,2; 2.5@-3.5,0.25\n")  # ids in time order
+    assert [(t, r.request_id, r.goal) for t, r in script] == [(2.5, 1, (-3.5, 0.25)), (5.0, 2, (1.0, 2.0))]
     assert parse_route_requests("") == ()
     for bad, what in (("5@1", "expected T@X,Y"), ("x@1,2", "expected T@X,Y"), ("-1@1,2", ">= 0"),
-                      ("1e999@1,2", "finite")):
+                      ("1e999@1,2", "finite"), ("1@40,1", "outside the DBC's range")):
         with pytest.raises(ValueError, match=what):
             parse_route_requests(bad)
     with pytest.raises(ConfigError, match="route_requests: route request 2 '3@1'"):
@@ -171,6 +171,53 @@ def test_service_answers_a_request_at_once_and_a_repetition_without_replanning(p
     out, again = service.cycle(0.02, [centre.request(req)], pose, 0.0, accepted.route, progress)
     assert again is None and len(service.decisions) == 1
     assert [s.answered_id for s in _statuses(out)] == [7]
+
+
+def test_service_plans_a_reused_id_with_a_new_goal(paper):
+    """Same id, other goal: a new request (the repetition rule is the whole request)."""
+    service, route, progress, pose = _service(paper)
+    centre = CommandCentreNode(CODEC)
+    service.cycle(0.0, [centre.request(RouteRequest(7, OFF_ROAD))], pose, 0.0, route, progress)
+    _, accepted = service.cycle(0.02, [centre.request(RouteRequest(7, PAPER_GOAL))], pose, 0.0, route, progress)
+    assert accepted is not None and [d.result for _, d in service.decisions] == [RequestResult.REJECTED,
+                                                                              RequestResult.ACCEPTED]
+
+
+def test_scripted_requests_do_not_share_the_live_senders_counter(paper):
+    """A live tool's frame with counter 0, then the scripted centre's own frame with counter 0:
+    both are requests (the scripted one is not a REPEATED frame of the tool's)."""
+    layout, planner, start = paper
+    _, route, progress, pose = _service(paper)
+    service = RouteService(CODEC, planner, 1.5, ScriptedCommandCentre(CODEC, parse_route_requests("0@7.5,4.4")))
+    live = CommandCentreNode(CODEC).request(RouteRequest(9, OFF_ROAD))
+    out, accepted = service.cycle(0.0, [live], pose, 0.0, route, progress)
+    assert [d.request.request_id for _, d in service.decisions] == [9, 1] and not service.dropped
+    assert accepted is not None and accepted.request.request_id == 1
+    assert out[0].arbitration_id == CODEC.frame_id("RouteRequest")  # the scripted frame goes on the bus too
+
+
+def test_a_request_inside_a_junction_keeps_the_connecting_lane_the_car_is_on(paper):
+    """Mid-junction every connecting lane overlaps the car's at first; the new route must not start
+    on another one (a phantom turn instruction at s = 0)."""
+    layout, planner, start = paper
+    service, route, _, _ = _service(paper)
+    for ins in route.instructions[:-1]:  # every junction traversal and bend of the paper route
+        s = 0.5 * (ins.s_start + ins.s_end)
+        i = int(np.searchsorted(route.s, s))
+        pose = (float(route.x[i]), float(route.y[i]), float(route.heading[i]))
+        progress = RouteTracker(route).update(*pose)
+        goal = (float(route.x[-1]), float(route.y[-1]))  # the same goal: the new route is the rest of the old
+        d = service.cycle(float(s), [CommandCentreNode(CODEC, counter_start=int(s * 7)).request(
+            RouteRequest(int(s * 10) % 255 + 1, goal))], pose, 0.0, route, progress)[1]
+        assert d is not None, ins
+        # planned from the manoeuvre's start: the same lanes, the same instructions from there on
+        assert d.route.length == pytest.approx(route.length - ins.s_start, abs=0.02), ins
+        assert [(i.kind, round(i.s_end - i.s_start, 2)) for i in d.route.instructions] == \
+            [(j.kind, round(j.s_end - j.s_start, 2)) for j in route.instructions if j.s_end > s], ins
+        assert [p.road_id for p in d.route.pieces][:2] == [p.road_id for p in route.pieces
+                                                            if p.route_s_end > ins.s_start + 1e-6][:2], ins
+        car_on_new = RouteTracker(d.route).update(*pose)  # the drive's new tracker finds the car inside it
+        assert car_on_new.s == pytest.approx(s - ins.s_start, abs=0.03), ins
 
 
 def test_service_drops_broken_and_repeated_frames_and_counts_them(paper):
@@ -219,8 +266,10 @@ def test_selector_keeps_the_behaviour_and_switch_log_on_a_new_route(paper):
     from selector.behavior_selector import SelectorRoute
     selector.replace_route(SelectorRoute.from_route(new, cfg))
     assert selector.state.latch is None and selector.switches == before.switches
-    p = selector.plan(0.0, VehicleState(speed=2.0))
-    assert p.switch is None or p.switch.from_behavior is Behavior.TRANSITION  # logged as a switch, if any
+    p = selector.plan(0.0, VehicleState(speed=2.0))  # the new route begins with Follow Lane
+    assert p.current is Behavior.FOLLOW_LANE
+    assert p.switch is not None and p.switch.from_behavior is Behavior.TRANSITION  # logged as a switch
+    assert selector.switches[:-1] == before.switches
 
 
 # ---------------------------------------------------------------- whole runs
@@ -246,11 +295,27 @@ def test_run_replans_mid_way_and_stops_at_the_new_goal(tmp_path):
         [(1, "REJECTED", "GOAL_OFF_ROAD"), (2, "ACCEPTED", "NONE")]
     summary = json.loads(driven.summary_json.read_text())
     assert summary["route_requests"] == {"answered": 2, "accepted": 1}
+    assert summary["completion_pct"] > 99  # of the new route
+
+
+def test_networks_and_selector_drive_a_new_route(tmp_path):
+    """The README's example: the interpolation selector with the shipped networks takes the new
+    destination and stops there."""
+    config = RunConfig(layout="paper", strategy="interpolation", ecu="inprocess", out=str(tmp_path / "nets"),
+                       route_requests=f"2@{OFF_ROAD[0]},{OFF_ROAD[1]}; 3@{PAPER_GOAL[0]},{PAPER_GOAL[1]}")
+    driven = drive_configured(config, prepare(config), log=lambda line: None)
+    assert driven.result.summary.success, driven.result.summary.reason
+    series = np.genfromtxt(driven.result.series_path, delimiter=",", names=True, dtype=None, encoding="utf-8")
+    assert math.hypot(series["x"][-1] - PAPER_GOAL[0], series["y"][-1] - PAPER_GOAL[1]) < 0.2
+    after = series["t"] >= 3.0
+    assert "TURN_RIGHT" in set(series["behavior"][after])  # the new route's turn into the middle road
 
 
 def test_a_rejected_request_keeps_the_route(tmp_path):
     run, driven = _expert_run(tmp_path, ecu="inprocess", route_requests="1@20,20")
-    assert driven.result.summary.success
+    assert driven.result.summary.success and driven.result.summary.completion_pct > 99
+    [event] = [e for e in driven.result.events if e.kind.value == "route_rejected"]
+    assert "GOAL_OFF_ROAD" in event.detail and event.t == pytest.approx(1.0, abs=0.02)
     series = np.genfromtxt(driven.result.series_path, delimiter=",", names=True)
     assert math.hypot(series["x"][-1] - run.route.x[-1], series["y"][-1] - run.route.y[-1]) < 0.2
 

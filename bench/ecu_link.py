@@ -16,6 +16,7 @@ the bench then stops the car.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -169,6 +170,8 @@ class InProcessEcu:
 class CanEcu:
     """An ECU on a python-can bus, in lockstep: send, then wait for the echo of this cycle."""
 
+    HELLO_REPEAT_S = 0.05  # s between repeats of the first VehicleState until the ECU answers
+
     def __init__(self, bus: can.BusABC, codec: Codec, timeout_s: float = 0.5, faults: FaultInjector | None = None):
         self.bus = bus
         self.codec = codec
@@ -182,6 +185,7 @@ class CanEcu:
         self._status_cycle: int | None = None
         self._inbox_ids = {codec.frame_id("RouteRequest")}  # what the pilot node receives besides EcuStatus
         self._inbox: list[can.Message] = []
+        self._answered = False  # an ActuatorCommand has come back (see `actuate`)
 
     def arm(self) -> None:
         self._arm = True  # sent with the next cycle's frames
@@ -225,16 +229,28 @@ class CanEcu:
 
     def actuate(self, cycle: int, state: VehicleState, command: DriveCommand | None) -> ActuatorReply:
         self._send_cycle(cycle, state, command)
-        deadline = time.monotonic() + self.timeout_s
+        now = time.monotonic()
+        deadline = now + self.timeout_s
+        # Until the ECU has answered once, repeat the VehicleState (a new counter each time): an
+        # ECU that has been running since an earlier run resynchronises its E2E check on our first
+        # frame (a counter jump, rejected) and answers the next one. In lockstep nothing else
+        # would ever come: without this, every run after the first against a long-running ECU
+        # lost it at cycle 0.
+        resend_at = now + self.HELLO_REPEAT_S if not self._answered else math.inf
         while True:
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            left = deadline - now
             if left <= 0:
                 raise EcuLost(f"cycle {cycle}: no ActuatorCommand echoing it within {self.timeout_s * 1e3:.0f} ms")
-            msg = self.bus.recv(timeout=left)
+            if now >= resend_at:
+                self.bus.send(self.nodes.vehicle_state(cycle, state))
+                resend_at = now + self.HELLO_REPEAT_S
+            msg = self.bus.recv(timeout=min(left, max(resend_at - now, 0.0)))
             if msg is None or self._keep(msg, cycle):
                 continue
             reply = _reply(self.codec, msg, cycle)
             if reply is not None:
+                self._answered = True
                 self._check_status_fresh(cycle)
                 return reply
 

@@ -38,3 +38,22 @@ def test_bench_drives_an_external_ecu_named_by_python_can_config(tmp_path, clock
     assert summary["success"] and summary["ecu"] == "external"
     assert (out / "can.log").stat().st_size > 0  # the capture still listens
 
+
+
+@pytest.mark.slow
+def test_a_long_running_external_ecu_serves_run_after_run(tmp_path):
+    """A real ECU stays powered between runs: its E2E check holds the last run's counters. The
+    second run's first frames are a counter jump to it; the bench repeats its first VehicleState
+    until the ECU answers (it resynchronised on the first), so every run gets through."""
+    bus = resolve_bus_config(run_id=new_run_id())
+    env = {k: v for k, v in os.environ.items() if k not in CAN_ENV}
+    env.update(bus.to_env())
+    with ChildProcess("external ECU", "bench.actuator_emulator", [*bus.to_cli_args(), "--clock", "lockstep"],
+                      READY_PREFIX):
+        for n in range(2):
+            out = tmp_path / f"run{n}"
+            proc = subprocess.run([sys.executable, "-m", "bench", "run", "--pilot", "expert", "--layout", "loop",
+                                   "--ecu", "external", "--out", str(out), "--time-limit", "40"],
+                                  cwd=REPO, env=env, capture_output=True, text=True, timeout=180)
+            assert proc.returncode == 0, f"run {n}: " + proc.stdout[-2000:] + proc.stderr[-2000:]
+            assert json.loads((out / "summary.json").read_text())["success"], n

@@ -92,7 +92,8 @@ def _candidate_windows(route, behavior: Behavior, turn_distance: float, stop_dis
 
 
 def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margin: float = 0.3,
-               min_follow_lane: float = 1.5, progress: bool = True) -> list[Trial]:
+               min_follow_lane: float = 1.5, progress: bool = True,
+               behaviors: tuple[Behavior, ...] = NETWORKS) -> list[Trial]:
     from bench.campaign import campaign_layout
     from bench.config import RunConfig
     from bench.drive import DriveConfig, drive
@@ -115,10 +116,10 @@ def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margi
     rng = random.Random(seed)
     codec = Codec()
     results: list[Trial] = []
-    bar = tqdm(total=trials * len(NETWORKS), desc="closed loop", unit="trial", disable=not progress)
+    bar = tqdm(total=trials * len(behaviors), desc="closed loop", unit="trial", disable=not progress)
     layouts_dir = out / "layouts"
     layouts_dir.mkdir(parents=True, exist_ok=True)
-    for behavior in NETWORKS:
+    for behavior in behaviors:
         done = 0
         attempts = 0
         while done < trials:
@@ -168,23 +169,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default="nets/weights")
     ap.add_argument("--trials", type=int, default=20, help="trials per behaviour (default 20)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--behaviors", default=",".join(b.name.lower() for b in NETWORKS),
+                    help="comma-separated networks to check (default: all four)")
     ap.add_argument("--out", type=Path, default=None, help="folder for the trials' runs (default: a temporary one)")
     args = ap.parse_args(argv)
+    names = [n.strip().upper() for n in args.behaviors.split(",") if n.strip()]
+    bad = [n for n in names if n not in {b.name for b in NETWORKS}]
+    if bad or not names:
+        ap.error(f"--behaviors: unknown {', '.join(bad) or '(empty)'} (known: "
+                 f"{', '.join(b.name.lower() for b in NETWORKS)})")
+    behaviors = tuple(b for b in NETWORKS if b.name in names)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        trials = run_trials(args.weights, args.trials, out, args.seed)
+        trials = run_trials(args.weights, args.trials, out, args.seed, behaviors=behaviors)
     wall = time.perf_counter() - t0
-    print(f"{'network':<16} {'success':>9} {'rate':>6}  {'handover speed m/s (mean)':>26}  {'max |offset| cm (mean)':>22}")
+    from bench.campaign import wilson
+
+    print(f"{'network':<16} {'success':>9} {'rate':>6} {'95 % CI':>11}  {'handover m/s (mean)':>20}  "
+          f"{'max |offset| cm (mean)':>22}")
     summary = {}
-    for b in NETWORKS:
+    for b in behaviors:
         ts = [t for t in trials if t.behavior == b.name]
         ok = sum(t.success for t in ts)
+        lo, hi = wilson(ok, len(ts))
         hs = [t.handover_speed for t in ts if t.handover_speed is not None]
-        summary[b.name] = {"trials": len(ts), "success": ok, "rate": ok / len(ts),
+        summary[b.name] = {"trials": len(ts), "success": ok, "rate": ok / len(ts), "wilson_95": [lo, hi],
                            "failures": [f"{t.layout}: {t.reason}" for t in ts if not t.success]}
-        print(f"{b.name:<16} {ok:>4}/{len(ts):<4} {ok / len(ts) * 100:>5.0f}%  {np.mean(hs) if hs else float('nan'):>26.2f}"
-              f"  {np.nanmean([t.max_abs_offset_cm for t in ts]):>22.1f}")
+        print(f"{b.name:<16} {ok:>4}/{len(ts):<4} {ok / len(ts) * 100:>5.0f}% {lo * 100:>4.0f}-{hi * 100:<3.0f}%  "
+              f"{np.mean(hs) if hs else float('nan'):>20.2f}  {np.nanmean([t.max_abs_offset_cm for t in ts]):>22.1f}")
     print(f"{len(trials)} trials in {wall:.0f} s on held-out random layouts (seeds >= {HOLDOUT_SEED_BASE})")
     print(json.dumps(summary, indent=1))
     return 0

@@ -86,7 +86,42 @@ def main(argv: list[str] | None = None) -> int:
                   f"{random_ms:>9.3f} {track_us:>8.1f} {query_ms / TARGET_MS:>12.3f} {query_ms * 1e3 / track_us:>11.1f}")
     print("\nquery: the layout's default route; random: random lane-midpoint pairs; track: one RouteTracker.update;")
     print(f"query/target: median query over the {TARGET_MS:g} ms target; query/track: one query costs that many updates.")
+    _route_requests(args.repeats)
     return 0
+
+
+def _route_requests(repeats: int) -> None:
+    """A command centre's request answered by the pilot's RouteService (decode, E2E, replan from
+    the car's pose or its manoeuvre's start, RouteStatus), against a cycle without one."""
+    from can_dbc.codec import Codec
+    from bench.route_link import CommandCentreNode, RouteService
+    from selector.route_requests import RouteRequest
+
+    codec = Codec()
+    layout = load_layout("paper")
+    with tempfile.TemporaryDirectory() as tmp:
+        planner = RoutePlanner.from_file(write_opendrive(layout, Path(tmp) / "paper.xodr"))
+    spec = layout.routes["default"]
+    start = route_pose_world(layout, spec.start, DEFAULT_SPEC.lane_centre_offset)
+    goal = route_pose_world(layout, spec.goal, DEFAULT_SPEC.lane_centre_offset)[:2]
+    route = planner.plan(start, goal)
+    tracker = RouteTracker(route)
+    steps = [(float(route.x[i]), float(route.y[i]), float(route.heading[i]))
+             for i in range(0, len(route.x), max(1, len(route.x) // repeats))][:repeats]
+    states = [(pose, tracker.update(*pose)) for pose in steps]
+    service, centre = RouteService(codec, planner, 1.5), CommandCentreNode(codec)
+    frames = [centre.request(RouteRequest(n % 255 + 1, (7.5, 4.4))) for n in range(len(states))]
+
+    def timed(with_request: bool) -> float:
+        t0 = time.perf_counter()
+        for n, (pose, progress) in enumerate(states):
+            service.cycle(n * 0.02, [frames[n]] if with_request else [], pose, 1.0, route, progress)
+        return (time.perf_counter() - t0) / len(states) * 1e3
+
+    idle_ms, request_ms = timed(False), timed(True)
+    print(f"\nroute request (paper, {len(states)} poses along the route): {request_ms:.3f} ms per answered request, "
+          f"{idle_ms * 1e3:.1f} us per cycle without one; request/idle {request_ms / idle_ms:.0f}x, "
+          f"request/pilot cycle (20 ms) {request_ms / 20.0:.3f}")
 
 
 if __name__ == "__main__":

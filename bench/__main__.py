@@ -14,8 +14,6 @@ from selector.selector_config import ConfigError as SelectorConfigError
 from track_tiles.layout import LayoutError
 
 from .config import STRATEGIES, ConfigError, RunConfig, build_config
-from .metrics import EventKind
-from .run import drive_configured, format_route, prepare
 
 RUN_FLAGS = ("layout", "route", "texture_px_per_m", "turn_max_radius", "time_limit", "seed", "gui", "ecu",
              "bus_interface", "bus_channel", "bus_run_id", "capture_formats", "clock", "fault_drop_pct", "fault_corrupt_pct",
@@ -53,6 +51,9 @@ def _result_line(summary, wall: float) -> str:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from .metrics import EventKind
+    from .run import drive_configured, format_route, prepare  # PyBullet: only for the commands that drive
+
     flags = {k: getattr(args, k) for k in RUN_FLAGS}
     base = build_config(args.config, **flags, out=args.out)
     out = Path(base.out)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import can
 
 from can_dbc.codec import Codec, EcuState, FaultFlag, FrameRejected, RejectReason, reject_reason_for
-from can_dbc.e2e import E2EChecker, E2EStatus, E2EValidity
+from can_dbc.e2e import E2EChecker, E2EStatus, E2EValidity, RollingCounter
 from selector.behaviors import Behavior
 from selector.command import DriveCommand
 
@@ -59,18 +59,6 @@ class EcuConfig:
             raise ValueError(f"watchdog_cycles must be 1..5, got {self.watchdog_cycles}")
 
 
-class _Counter:
-    """The sender's 4-bit rolling counter (0..14, AUTOSAR E2E profile 1)."""
-
-    def __init__(self) -> None:
-        self.value = 0
-
-    def next(self) -> int:
-        v = self.value
-        self.value = (self.value + 1) % 15
-        return v
-
-
 class ActuatorEcu:
     CONSUMED = ("DriveCommand", "VehicleState", "EcuControl")
 
@@ -96,7 +84,7 @@ class ActuatorEcu:
         self._last_vehicle_state: float | None = None
         self._vehicle_cycle = 0
         self._low = LowLevelState()
-        self._out_counters = {"ActuatorCommand": _Counter(), "EcuStatus": _Counter()}
+        self._out_counters = {"ActuatorCommand": RollingCounter(), "EcuStatus": RollingCounter()}
         self._next_status = 0.0
         self._status_reason = 0
         self._own_ids = {codec.frame_id("ActuatorCommand"), codec.frame_id("EcuStatus")}

@@ -24,6 +24,7 @@ from typing import Protocol
 import can
 
 from can_dbc.codec import Codec, EcuState, FrameRejected
+from can_dbc.e2e import RollingCounter
 from selector.command import DriveCommand
 
 from .ecu import ActuatorEcu, EcuConfig
@@ -35,22 +36,12 @@ class EcuLost(RuntimeError):
     """No (valid) ActuatorCommand for a cycle within the timeout."""
 
 
-class _Counter:
-    def __init__(self) -> None:
-        self.value = 0
-
-    def next(self) -> int:
-        v = self.value
-        self.value = (self.value + 1) % 15
-        return v
-
-
 @dataclass
 class BenchNodes:
     """Encodes the frames the bench sends: PILOT's DriveCommand/EcuControl and PLANT's VehicleState."""
 
     codec: Codec
-    _counters: dict[str, _Counter] = field(default_factory=lambda: {n: _Counter() for n in
+    _counters: dict[str, RollingCounter] = field(default_factory=lambda: {n: RollingCounter() for n in
                                                                    ("DriveCommand", "VehicleState", "EcuControl")})
 
     def _q(self, signal: str, value: float) -> float:

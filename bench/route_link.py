@@ -25,20 +25,11 @@ import can
 import numpy as np
 
 from can_dbc.codec import Codec, FrameRejected, reject_reason_for
-from can_dbc.e2e import E2EChecker, next_counter
+from can_dbc.e2e import E2EChecker, RollingCounter
 from selector.route import InstructionKind, Route
 from selector.route_requests import (Anchor, RequestResult, RouteDecision, RouteRejectReason, RouteRequest, RouteState,
                                      decide)
 from selector.route_tracker import RouteProgress
-
-
-class _Counter:
-    def __init__(self, start: int = 0) -> None:
-        self.value = start % 15
-
-    def next(self) -> int:
-        v, self.value = self.value, next_counter(self.value)
-        return v
 
 
 def _lane_at(route: Route, s: float) -> tuple[str, int, int] | None:
@@ -87,7 +78,7 @@ class CommandCentreNode:
 
     def __init__(self, codec: Codec, counter_start: int = 0) -> None:
         self.codec = codec
-        self._counter = _Counter(counter_start)
+        self._counter = RollingCounter(counter_start)
         self.status_id = codec.frame_id("RouteStatus")
 
     def request(self, req: RouteRequest) -> can.Message:
@@ -171,7 +162,7 @@ class RouteService:
     def __post_init__(self) -> None:
         self._request_id = self.codec.frame_id("RouteRequest")
         self._checker = E2EChecker(self.codec.max_delta_counter("RouteRequest"))
-        self._counter = _Counter()
+        self._counter = RollingCounter()
         period = self.codec.cycle_time_s("RouteStatus")
         self._period = period if period else 0.1
         self._next_status_t = 0.0

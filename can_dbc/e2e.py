@@ -82,6 +82,18 @@ def next_counter(counter: int) -> int:
     return (counter + 1) % COUNTER_MODULUS
 
 
+class RollingCounter:
+    """A sender's 4-bit rolling counter: 0, 1, ..., 14, 0, ... (`next_counter`; 15 is never sent)."""
+
+    def __init__(self, start: int = 0) -> None:
+        self.value = start % COUNTER_MODULUS
+
+    def next(self) -> int:
+        """The counter for this transmission; the next call gives the one after it."""
+        v, self.value = self.value, next_counter(self.value)
+        return v
+
+
 class E2EStatus(enum.IntEnum):
     """Result of checking one reception cycle (after AUTOSAR's E2E_P01CheckStatusType)."""
 

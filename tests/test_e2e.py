@@ -350,3 +350,11 @@ def test_receiver_sequence():
     assert rx.validity.state is V.VALID
     rx.reset()
     assert rx.validity.state is V.INIT and rx.checker.last_counter is None
+
+
+def test_rolling_counter_runs_0_to_14_and_never_sends_15():
+    from can_dbc.e2e import RollingCounter
+
+    c = RollingCounter()
+    assert [c.next() for _ in range(31)] == list(range(15)) * 2 + [0]
+    assert RollingCounter(start=14).next() == 14 and RollingCounter(start=16).next() == 1

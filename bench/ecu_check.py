@@ -196,6 +196,7 @@ class Session:
         self.act: dict[str, Any] | None = None  # the latest ActuatorCommand's signals
         self._silent = 0
         self._t0 = time.monotonic()
+        self._epoch_minus_monotonic = time.time() - time.monotonic()
 
     # -- frames
 
@@ -251,8 +252,21 @@ class Session:
         self.recs.append(rec)
         return rec
 
+    def _arrival(self, msg: can.Message) -> float:
+        """When `msg` reached this host, on the session's clock: the interface's receive timestamp
+        (SocketCAN's kernel time, udp_multicast's SO_TIMESTAMPNS; wall-clock epoch) where it has a
+        plausible one, else when this process read it. A loaded host delays the reading, not the
+        arrival, so the ECU is not blamed for gaps that are this process's own."""
+        read = self.now()
+        stamp = float(getattr(msg, "timestamp", 0.0) or 0.0)
+        if stamp > 0.0:
+            arrived = stamp - self._epoch_minus_monotonic - self._t0
+            if read - 1.0 <= arrived <= read + 1e-3:
+                return arrived
+        return read
+
     def _record_rx(self, msg: can.Message) -> Rec:
-        rec = Rec(len(self.recs), self.now(), self.n, False, msg, kind="rx")
+        rec = Rec(len(self.recs), self._arrival(msg), self.n, False, msg, kind="rx")
         try:
             d = self.codec.decode(msg)
             rec.name, rec.signals, rec.counter = d.name, dict(d.signals), d.counter

@@ -114,3 +114,25 @@ def test_bad_input_exits_2(capsys):
     assert ecu_check.main(["--bus-interface", "socketcan", "--bus-channel", "nonexistent9"]) == 2
     err = capsys.readouterr().err
     assert "--emulator-defect needs --spawn-emulator" in err and "nonexistent9" in err
+
+
+def test_received_frames_are_timed_by_their_arrival_not_by_when_the_checker_read_them():
+    """A loaded host delays the checker's reading, not the ECU's frames: where the interface gives
+    a receive timestamp (SocketCAN, udp_multicast), that is the frame's time."""
+    import time as _time
+
+    import can
+
+    from bench.ecu_check import Session
+    from bench.ecu import EcuConfig
+    from can_dbc.codec import Codec
+
+    codec = Codec()
+    session = Session(None, codec, EcuConfig.from_dbc(codec))
+    _time.sleep(0.3)
+    arrived_earlier = can.Message(arbitration_id=0x120, data=bytes(8), timestamp=_time.time() - 0.2)
+    assert session._arrival(arrived_earlier) == pytest.approx(session.now() - 0.2, abs=0.02)
+    no_stamp = can.Message(arbitration_id=0x120, data=bytes(8), timestamp=0.0)
+    assert session._arrival(no_stamp) == pytest.approx(session.now(), abs=0.02)
+    implausible = can.Message(arbitration_id=0x120, data=bytes(8), timestamp=12345.0)  # another clock
+    assert session._arrival(implausible) == pytest.approx(session.now(), abs=0.02)

@@ -131,6 +131,7 @@ class ProgressPilot:
         from tqdm import tqdm
 
         self._pilot = pilot
+        self._label = label
         self._bar = tqdm(total=100, desc=f"{label:<14}", unit="%", leave=False,
                          bar_format="{desc} {percentage:3.0f}% of the route |{bar}| {elapsed}")
 
@@ -139,6 +140,12 @@ class ProgressPilot:
         if done > self._bar.n:
             self._bar.update(done - self._bar.n)
         return self._pilot.command(x, y, yaw, speed, progress)
+
+    def replace_route(self, route, speed: float) -> None:
+        """A new destination: the bar starts again, on the new route."""
+        self._bar.reset(total=100)
+        self._bar.set_description(f"{self._label} (rerouted)")
+        self._pilot.replace_route(route, speed)
 
     def __getattr__(self, name):  # on_frame, extra_columns, extra_row, results: the wrapped pilot's
         return getattr(self._pilot, name)

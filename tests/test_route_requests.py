@@ -366,3 +366,20 @@ def test_command_centre_tool_reports_no_pilot():
     bad = subprocess.run([sys.executable, "-m", "bench", "command-centre", "--goal", "99,1"], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "outside the DBC's range" in bad.stderr
+
+
+def test_progress_bar_starts_again_on_a_new_route():
+    from bench.run import ProgressPilot
+
+    class Pilot:
+        replaced = None
+
+        def replace_route(self, route, speed):
+            self.replaced = (route, speed)
+
+    inner = Pilot()
+    bar = ProgressPilot(inner, "expert")
+    bar._bar.update(60)
+    bar.replace_route("new route", 1.5)
+    assert bar._bar.n == 0 and "(rerouted)" in bar._bar.desc and inner.replaced == ("new route", 1.5)
+    bar.close()

@@ -176,6 +176,33 @@ th{background:#eee}td.l{text-align:left}img{max-width:100%}.fail{color:#b00}.ok{
 .missing{color:#888}h2{border-bottom:1px solid #ccc}"""
 
 
+def _route_request_section(results: Sequence[RunResult]) -> list[str]:
+    """The command centre's requests per run (route_requests.json), if any run answered one."""
+    rows = []
+    for r in results:
+        path = r.folder / "route_requests.json"
+        if not path.is_file():
+            continue
+        try:
+            requests = json.loads(path.read_text()).get("requests", [])
+        except (json.JSONDecodeError, AttributeError) as exc:
+            raise ReportError(f"{path}: not a route_requests.json of a run: {exc}") from None
+        for q in requests:
+            goal = q.get("goal", ["?", "?"])
+            rows.append(f"<tr><td class='l'>{html.escape(r.name)}</td><td>{_fmt(q.get('t'), '.2f')}</td>"
+                        f"<td>{html.escape(str(q.get('request_id')))}</td>"
+                        f"<td>({html.escape(str(goal[0]))}, {html.escape(str(goal[1]))})</td>"
+                        f"<td class='l'>{html.escape(str(q.get('result')))}"
+                        f"{'' if q.get('result') == 'ACCEPTED' else ' ' + html.escape(str(q.get('reason')))}</td>"
+                        f"<td class='l'><small>{html.escape(str(q.get('detail', '')))}</small></td></tr>")
+    if not rows:
+        return []
+    return ["<h2>Route requests from the command centre</h2><p>The routes changed during these runs, so the "
+            "comparison with the paper above is of different routes; times and errors are of the whole drive.</p>"
+            "<table><tr><th>strategy</th><th>t (s)</th><th>id</th><th>goal (m)</th><th>answer</th>"
+            "<th class='l'>detail</th></tr>", *rows, "</table>"]
+
+
 def write_report(run_dirs: Sequence[str | Path], out: str | Path, title: str = "selector-bench report") -> Path:
     results = sorted((load_run(d) for d in run_dirs),
                      key=lambda r: ORDER.index(r.name) if r.name in ORDER else len(ORDER))
@@ -213,6 +240,7 @@ def write_report(run_dirs: Sequence[str | Path], out: str | Path, title: str = "
         parts.append(f"<li><b>{html.escape(name)}</b>: {html.escape(comparison_sentence(row, rows))}</li>")
     parts.append("</ul><p><small>The paper's mean squared errors are of a full-size car's speed in its own units; "
                  "ours are of a 1:16 model car in (m/s)², so compare ratios and orderings, not values.</small></p>")
+    parts.extend(_route_request_section(results))
     parts.append("<h2>Squared speed error, all strategies</h2>" + _img(combined, "squared error, all strategies"))
     for r in results:
         closeup = switch_closeup_figure(r.series, fig_dir / f"{r.name}_closeup.png", r.name)

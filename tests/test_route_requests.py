@@ -309,6 +309,11 @@ def test_networks_and_selector_drive_a_new_route(tmp_path):
     assert math.hypot(series["x"][-1] - PAPER_GOAL[0], series["y"][-1] - PAPER_GOAL[1]) < 0.2
     after = series["t"] >= 3.0
     assert "TURN_RIGHT" in set(series["behavior"][after])  # the new route's turn into the middle road
+    from bench.report import write_report
+
+    html_text = write_report([tmp_path / "nets"], tmp_path / "report.html").read_text()
+    section = html_text[html_text.index("Route requests from the command centre"):]
+    assert "GOAL_OFF_ROAD" in section.split("</table>")[0] and "ACCEPTED" in section.split("</table>")[0]
 
 
 def test_a_rejected_request_keeps_the_route(tmp_path):

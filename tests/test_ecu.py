@@ -232,3 +232,20 @@ def test_reject_count_wraps_at_32_bits_as_the_dbc_says():
     rig.run(100, GO)
     crc = [s["RejectCount"] for s in rig.status if s["RejectReason"] == RejectReason.CRC_ERROR]
     assert crc and crc[-1] == 5
+
+
+def test_route_frames_of_other_nodes_are_neither_used_nor_rejected():
+    """RouteRequest / RouteStatus (command centre <-> pilot) share the bus: the ECU ignores them."""
+    from bench.route_link import CommandCentreNode
+    from selector.route_requests import RouteRequest
+
+    rig = Rig()
+    rig.run(10, GO)
+    before = dict(rig.ecu.rejects)
+    request = CommandCentreNode(CODEC).request(RouteRequest(3, (1.0, 2.0)))
+    status = CODEC.encode("RouteStatus", {"RouteState": 1, "AnsweredRequestId": 3, "RequestResult": 1,
+                                          "RouteRejectReason": 0, "DistanceToGoal": 4.0, "InstructionsLeft": 2}, 0)
+    assert rig.ecu.receive(request) is None and rig.ecu.receive(status) is None
+    out = rig.run(10, GO, extra=[request, status])
+    assert dict(rig.ecu.rejects) == before and rig.ecu.fault_flags == FaultFlag.NONE
+    assert rig.ecu.state is EcuState.ACTIVE and out["SteeringServoTarget"] == pytest.approx(0.2, abs=1e-3)

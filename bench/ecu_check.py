@@ -15,11 +15,13 @@ with its time, and then judges the recording requirement by requirement:
 | R8 | SAFE_STOP within WatchdogCycles DriveCommand cycles of silence, braking to standstill with the wheels straight, WATCHDOG reported; stays there on valid commands alone, ACTIVE again after a re-arm |
 | R9 | acceleration, braking and steering-rate limits and the car's speed and steering range |
 | R10 | EcuStatus every 100 ms, E2E-protected, EcuState as ActuatorCommand.EcuMode, reject counts round-robin over all reasons and never decreasing |
+| R11 | ignores the frames the DBC addresses to other nodes (RouteRequest, RouteStatus: command centre and pilot): the car unaffected, no reject counted |
 
 The script: idle (VehicleState only), valid commands (0.6 m/s, 0.1 rad) until the ECU is ACTIVE and
 holds them (re-arming it if it starts in SAFE_STOP or FAULT), one bad DriveCommand at a time on the
 plant cycles between two valid ones (each carrying a very different command, 0 m/s and -0.5 rad, so
-that using it would show at once), silence for the watchdog, valid commands without and then with
+that using it would show at once), a quiet round of EcuStatus, the other nodes' route frames beside valid commands, another quiet
+round, silence for the watchdog, valid commands without and then with
 a re-arm, and two steps beyond the car's range (4.0 m/s, 0.6 rad; 0.2 m/s, -0.6 rad) for the limits.
 Every number comes from the DBC (cycle times, WatchdogCycles, E2EMaxDeltaCounter, ranges, data
 IDs) or from the ECU's limits (`bench.ecu.EcuConfig` / `bench.low_level.ActuatorLimits`).
@@ -30,7 +32,7 @@ Clocks (`--clock`, as the ECU's):
   cycle (10 ms each), so every time bound is exact and the check takes well under a second;
 - realtime: the check keeps the 10 ms plant cycle on the wall clock, the ECU ticks on its own;
   time bounds are judged on the wall clock with one cycle of slack, and the run takes about as many
-  seconds as it has hundreds of cycles (about 5 s).
+  seconds as it has hundreds of cycles (about 7 s).
 
 The check must be the only PILOT and PLANT on the bus (no bench run at the same time). It works
 on an ECU that ran before: the first VehicleStates may go unanswered while the ECU resynchronises
@@ -81,6 +83,8 @@ REQUIREMENTS: dict[str, str] = {
     "R9": "respects the acceleration, braking and steering-rate limits and the car's speed and steering range",
     "R10": "sends EcuStatus every GenMsgCycleTime, E2E-protected, with EcuState as ActuatorCommand.EcuMode and the reject "
            "counts of all reasons round-robin, never decreasing",
+    "R11": "ignores the frames the DBC addresses to other nodes (RouteRequest, RouteStatus), without moving the car "
+           "or counting a reject",
 }
 REASON_OF = {"R2": RejectReason.CRC_ERROR, "R3": RejectReason.REPEATED, "R4": RejectReason.WRONG_SEQUENCE,
              "R5": RejectReason.WRONG_DLC, "R6": RejectReason.OUT_OF_RANGE, "R7": RejectReason.UNKNOWN_ID}
@@ -90,6 +94,7 @@ BAD = (0.0, -0.5)  # what every bad frame asks for: would show at once in Actuat
 STEPS = ((4.0, 0.6), (0.2, -0.6))  # beyond the car's range both ways: the limits and the clipping
 IDLE_CYCLES = 15  # more than the watchdog: an ECU that a previous pilot left ACTIVE is in SAFE_STOP by then
 WINDOW = 6  # plant cycles after a bad frame in which the car must not move
+FOREIGN_CYCLES = 5  # plant cycles with the other nodes' frames (R11)
 SPEED_LSB = 0.001  # ActuatorCommand.WheelSpeedTarget scale
 STEER_LSB = 0.0001  # ActuatorCommand.SteeringServoTarget scale
 MAX_SILENT_REPLIES = 5  # lockstep: unanswered cycles in a row before the check gives up
@@ -191,7 +196,7 @@ class Session:
         self.unanswered: list[int] = []
         self.aborted: str | None = None
         self.n = 0  # the next plant cycle
-        self.next_counter = {"DriveCommand": 0, "VehicleState": 0, "EcuControl": 0}
+        self.next_counter = {"DriveCommand": 0, "VehicleState": 0, "EcuControl": 0, "RouteRequest": 0, "RouteStatus": 0}
         self.last_drive_counter: int | None = None
         self.act: dict[str, Any] | None = None  # the latest ActuatorCommand's signals
         self._silent = 0
@@ -461,6 +466,17 @@ def _bad_frames(s: Session) -> list[tuple[str, str, Callable[[], list[tuple[can.
     ]
 
 
+def _foreign_frames(s: Session) -> list[tuple[can.Message, str]]:
+    """Valid frames of the bus contract that are not the ECU's: a command centre's RouteRequest
+    and the pilot's RouteStatus (E2E-correct, as they would be on a real bus)."""
+    request = s.codec.encode("RouteRequest", {"RequestId": 1 + s.n % 255, "GoalX": 1.0, "GoalY": -2.0},
+                             s._count("RouteRequest"))
+    status = s.codec.encode("RouteStatus", {"RouteState": 1, "AnsweredRequestId": 1 + s.n % 255, "RequestResult": 1,
+                                            "RouteRejectReason": 0, "DistanceToGoal": 3.0, "InstructionsLeft": 2},
+                            s._count("RouteStatus"))
+    return [(request, "RouteRequest (COMMAND_CENTRE -> PILOT)"), (status, "RouteStatus (PILOT -> COMMAND_CENTRE)")]
+
+
 def run_script(s: Session) -> None:
     """The scripted sequence; marks and injections go into the session for `evaluate`."""
     status_cycles = round(s.codec.cycle_time_s("EcuStatus") / s.tick)
@@ -490,6 +506,17 @@ def run_script(s: Session) -> None:
             for _ in range(WINDOW):
                 s.cycle(CRUISE)
         s.mark("injections_end")
+        # R11: a full round of EcuStatus reasons before and after, so that every reason's count is
+        # reported once between the bad frames above and these valid ones, and once after these
+        for _ in range(all_reasons):
+            s.cycle(CRUISE)
+        s.mark("foreign")
+        for _ in range(FOREIGN_CYCLES):
+            s.cycle(CRUISE, extra=_foreign_frames(s))
+        s.mark("foreign_end")
+        for _ in range(all_reasons):
+            s.cycle(CRUISE)
+        s.mark("foreign_quiet_end")
         s.hold_until(CRUISE, lambda: s.at(CRUISE), 40, steady=2 * s.drive_every)
         s.align(CRUISE, odd=False)
         s.cycle(CRUISE)  # the last DriveCommand before the silence
@@ -1014,10 +1041,51 @@ class _Judge:
         ok = not problems
         return Result("R10", REQUIREMENTS["R10"], ok, summary if ok else "; ".join(problems), ev, details)
 
+    # ---- R11
+
+    def r11(self) -> Result:
+        missing = self.missing("R11", "foreign", "foreign_end", "foreign_quiet_end")
+        if missing:
+            return missing
+        s = self.s
+        ev: list[Rec] = []
+        problems: list[str] = []
+        sent = [r for r in self.between(s.recs, "foreign", "foreign_end") if r.tx and r.kind == "bad"]
+        ev.extend(sent[:2])
+        target = s.target(CRUISE)
+        start = self.mark("foreign").cycle
+        end = self.mark("foreign_end").cycle + WINDOW
+        window = [a for a in self.acts if a.index >= self._index("foreign", 0) and start <= a.cycle <= end]
+        moved = [a for a in window if not _at(a.signals, target) or int(a.signals["EcuMode"]) != EcuState.ACTIVE]
+        if not window:
+            problems.append("no ActuatorCommand while the other nodes' frames came")
+        elif moved:
+            problems.append(f"the car was moved ({moved[0].describe()})")
+            ev.append(moved[0])
+        lo, hi = self._index("foreign", 0), self._index("foreign_end", self.end_index)
+        rose = []
+        for reason in RejectReason:
+            mine = [r for r in self.statuses if int(r.signals["RejectReason"]) == reason and r.index < self.end_index]
+            before = [r for r in mine if r.index < lo]
+            after = [r for r in mine if r.index >= hi]
+            if not before or not after:
+                problems.append(f"no EcuStatus reporting {reason.name} {'before' if not before else 'after'} them")
+                continue
+            b, a = before[-1], after[0]
+            if int(a.signals["RejectCount"]) != int(b.signals["RejectCount"]):
+                rose.append(f"{reason.name} +{int(a.signals['RejectCount']) - int(b.signals['RejectCount'])}")
+                ev.extend([b, a])
+        if rose:
+            problems.append(f"rejects counted for them: {', '.join(rose)}")
+        summary = (f"{len(sent)} frames (RouteRequest, RouteStatus) over {FOREIGN_CYCLES} cycles: ActuatorCommand "
+                   f"held at {target[0]:.3f} m/s {target[1]:+.4f} rad, ACTIVE; no reject count rose")
+        return Result("R11", REQUIREMENTS["R11"], not problems, "; ".join(problems) or summary, ev,
+                      {"frames": len(sent), "counts_rose": rose})
+
 
 def evaluate(s: Session) -> list[Result]:
     j = _Judge(s)
-    return [j.r1(), *(j.reject(r) for r in ("R2", "R3", "R4", "R5", "R6", "R7")), j.r8(), j.r9(), j.r10()]
+    return [j.r1(), *(j.reject(r) for r in ("R2", "R3", "R4", "R5", "R6", "R7")), j.r8(), j.r9(), j.r10(), j.r11()]
 
 
 # ----------------------------------------------------------------------------- report
@@ -1100,7 +1168,7 @@ def build_parser(prog: str = "python -m bench.ecu_check") -> argparse.ArgumentPa
         "ECU conformance suite: plays the bench's PILOT and PLANT nodes against the ECU on the CAN bus, drives it "
         "through a scripted sequence (valid commands, bad CRC / data ID / repeated counter / counter jump / wrong "
         "DLC / out-of-range / unknown identifiers, watchdog silence and re-arm, steps beyond the limits) and reports "
-        "requirement by requirement (R1..R10) pass or fail with the frames as evidence. Exit 0 all passed, "
+        "requirement by requirement (R1..R11) pass or fail with the frames as evidence. Exit 0 all passed, "
         "1 some failed, 2 bad input or bus error."))
     p.add_argument("--bus-interface", help="python-can interface (default: python-can's config, else socketcan vcan0 "
                                            "if present, else the host-local udp_multicast bus)")

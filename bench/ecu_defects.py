@@ -9,6 +9,7 @@ logic; each disables exactly one check of `bench.ecu.ActuatorEcu`, so that
 | `no-watchdog` | silence never leads to SAFE_STOP: the last valid command is kept for ever | R8 (watchdog) |
 | `no-crc-check` | the CRC (and with it the data ID) is not checked | R2 (bad CRC / data ID) |
 | `no-rate-limit` | acceleration, braking and steering-rate limits are off (range clipping stays) | R9 (limits) |
+| `rejects-foreign` | frames of the contract for other nodes (RouteRequest, RouteStatus) are rejected as unknown | R11 (other nodes' frames) |
 
 Never use one to drive a car.
 """
@@ -19,7 +20,7 @@ import dataclasses
 
 import can
 
-from can_dbc.codec import Codec, Decoded
+from can_dbc.codec import Codec, Decoded, RejectReason
 
 from .ecu import ActuatorEcu, EcuConfig
 
@@ -27,6 +28,7 @@ DEFECTS = {
     "no-watchdog": "no SAFE_STOP when DriveCommands stop (the last valid command is kept)",
     "no-crc-check": "CRC and data ID not checked",
     "no-rate-limit": "no acceleration, braking or steering-rate limit",
+    "rejects-foreign": "the other nodes' route frames counted as UNKNOWN_ID",
 }
 _UNLIMITED = 1e6  # m/s^2 and rad/s: one tick reaches any target
 
@@ -43,6 +45,16 @@ class _NoWatchdogEcu(ActuatorEcu):
         return self._last_valid_drive is not None  # once commanded, always "fresh"
 
 
+class _RejectsForeignEcu(ActuatorEcu):
+    """Takes only its own messages for known: everything else is an UNKNOWN_ID reject."""
+
+    def receive(self, msg: can.Message, now: float | None = None) -> str | None:
+        if not msg.is_extended_id and self.codec.name_of(msg.arbitration_id) in ("RouteRequest", "RouteStatus"):
+            self._reject(RejectReason.UNKNOWN_ID)
+            return None
+        return super().receive(msg, now)
+
+
 def make_ecu(codec: Codec, config: EcuConfig, lockstep: bool = True, defect: str | None = None) -> ActuatorEcu:
     """The emulator's ECU: `ActuatorEcu`, or (for the suite's self-tests) one with `defect`."""
     if defect is None:
@@ -51,6 +63,8 @@ def make_ecu(codec: Codec, config: EcuConfig, lockstep: bool = True, defect: str
         return _NoWatchdogEcu(codec, config, lockstep)
     if defect == "no-crc-check":
         return ActuatorEcu(_NoCrcCodec(codec.path), config, lockstep)
+    if defect == "rejects-foreign":
+        return _RejectsForeignEcu(codec, config, lockstep)
     if defect == "no-rate-limit":
         limits = dataclasses.replace(config.limits, max_accel=_UNLIMITED, max_decel=_UNLIMITED,
                                      max_steer_rate=_UNLIMITED)

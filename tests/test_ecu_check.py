@@ -18,7 +18,7 @@ from bench.ecu_defects import DEFECTS, make_ecu
 from can_dbc.codec import Codec
 
 CODEC = Codec()
-EXPECTED_FAIL = {"no-watchdog": "R8", "no-crc-check": "R2", "no-rate-limit": "R9"}
+EXPECTED_FAIL = {"no-watchdog": "R8", "no-crc-check": "R2", "no-rate-limit": "R9", "rejects-foreign": "R11"}
 
 
 def _loopback(defect: str | None = None) -> LoopbackEcu:
@@ -31,7 +31,7 @@ def _failed(report) -> list[str]:
 
 def test_every_defect_has_its_requirement():
     assert sorted(DEFECTS) == sorted(EXPECTED_FAIL)
-    assert list(REQUIREMENTS) == [f"R{i}" for i in range(1, 11)]
+    assert list(REQUIREMENTS) == [f"R{i}" for i in range(1, 12)]
 
 
 def test_emulator_logic_passes_every_requirement():
@@ -92,7 +92,7 @@ def test_spawned_defective_emulator_fails_exactly_its_requirement(capsys, defect
 
 
 def test_spawned_emulator_passes_in_real_time(capsys):
-    """About 5 s of wall clock (the script's 540 plant cycles of 10 ms), little CPU."""
+    """About 7 s of wall clock (the script's ~700 plant cycles of 10 ms), little CPU."""
     code, report = _main_json(capsys, "--spawn-emulator", "--clock", "realtime")
     failed = {r["id"]: r["summary"] for r in report["requirements"] if not r["passed"]}
     assert code == 0, failed
@@ -104,7 +104,7 @@ def test_no_ecu_on_the_bus_fails_and_says_so(capsys):
     out = capsys.readouterr().out
     assert code == 1
     assert "ABORTED: no ActuatorCommand for 5 cycles in a row" in out
-    assert "R1   FAIL" in out and "0/10 requirements passed" in out
+    assert "R1   FAIL" in out and "0/11 requirements passed" in out
 
 
 def test_bad_input_exits_2(capsys):

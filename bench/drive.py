@@ -40,6 +40,7 @@ from .plant import Plant
 from .signals import ActuatorInput
 
 PILOT_HZ = 50  # DriveCommand cycle (20 ms); the plant runs at its own control_hz (the 10 ms cycle)
+FINAL_STATUS_REPEATS = 3  # RouteStatus ARRIVED / ABORTED frames at the end of a run
 
 
 class Pilot(Protocol):
@@ -147,7 +148,8 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
     if route_service is not None:
         arrived = any(e.kind is EventKind.DESTINATION for e in detector.events)
         try:
-            actuation.send_frames([route_service.final(arrived, route, progress)])
+            # three times: the last word of the run, and the bus may drop a frame (UDP does)
+            actuation.send_frames([route_service.final(arrived, route, progress) for _ in range(FINAL_STATUS_REPEATS)])
         except (can.CanError, OSError):  # the bus may be gone with the ECU; the run's result does not depend on it
             pass
     summary = summarise(read_time_series(series_path), detector.events, route.length)

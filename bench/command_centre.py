@@ -28,7 +28,7 @@ from can_dbc.codec import Codec, FrameRejected
 from selector.route_requests import RequestResult, RouteRequest, RouteState
 
 from .bus import add_bus_arguments, config_from_args, open_bus
-from .route_link import CommandCentreNode, RouteStatusFrame
+from .route_link import CommandCentreNode, RouteStatusFrame, goal_range_error
 
 
 class NoAnswer(TimeoutError):
@@ -149,12 +149,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench command
         print("error: --after must be >= 0 and --timeout > 0", file=sys.stderr)
         return 2
     codec = Codec()
-    lo_x, hi_x = codec.limits("GoalX")
-    lo_y, hi_y = codec.limits("GoalY")
     gx, gy = args.goal
-    if not (lo_x <= gx <= hi_x and lo_y <= gy <= hi_y):
-        print(f"error: --goal {gx:g},{gy:g} is outside the DBC's range [{lo_x:g}, {hi_x:g}] x [{lo_y:g}, {hi_y:g}] m",
-              file=sys.stderr)
+    if (why := goal_range_error(codec, gx, gy)) is not None:
+        print(f"error: --goal: {why}", file=sys.stderr)
         return 2
     config = config_from_args(args)
     print(f"bus      {config.describe()}")

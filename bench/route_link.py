@@ -32,12 +32,10 @@ from selector.route_requests import (Anchor, RequestResult, RouteDecision, Route
 from selector.route_tracker import RouteProgress
 
 
-def _lane_at(route: Route, s: float) -> tuple[str, int, int] | None:
+def _lane_at(route: Route, s: float) -> tuple[str, int, int]:
     """(road id, lane section index, lane id) of the route piece at `s`: a new route starts on it
     (inside a junction every connecting lane overlaps the car's at first)."""
-    if not route.pieces:
-        return None
-    piece = next((p for p in route.pieces if p.route_s_start - 1e-9 <= s < p.route_s_end - 1e-9), route.pieces[-1])
+    piece = route.piece_at(s)
     return piece.road_id, piece.section_index, piece.lane_id
 
 
@@ -52,6 +50,11 @@ def anchor_for(route: Route, progress: RouteProgress | None) -> Anchor | None:
     i = min(int(np.searchsorted(route.s, ins.s_start)), len(route.s) - 1)
     pose = (float(route.x[i]), float(route.y[i]), float(route.heading[i]))
     return Anchor(pose, s - float(route.s[i]), _lane_at(route, float(route.s[i])))
+
+
+def _behind(start: tuple | None) -> float:
+    """Where the car is on a new route planned from `start` = (on_lane, anchor)."""
+    return start[1].behind if start is not None and start[1] is not None else 0.0
 
 
 @dataclass(frozen=True)
@@ -98,6 +101,14 @@ class CommandCentreNode:
                                 float(sig["DistanceToGoal"]), int(sig["InstructionsLeft"]))
 
 
+def goal_range_error(codec: Codec, x: float, y: float) -> str | None:
+    """Why (x, y) cannot be a RouteRequest goal (outside the DBC's GoalX/GoalY range), else None."""
+    (x_lo, x_hi), (y_lo, y_hi) = codec.limits("GoalX"), codec.limits("GoalY")
+    if x_lo <= x <= x_hi and y_lo <= y <= y_hi:
+        return None
+    return f"goal ({x:g}, {y:g}) outside the DBC's range [{x_lo:g}, {x_hi:g}] x [{y_lo:g}, {y_hi:g}] m"
+
+
 _SCRIPT_ITEM = re.compile(r"^\s*(?P<t>[-+0-9.eE]+)\s*@\s*(?P<x>[-+0-9.eE]+)\s*,\s*(?P<y>[-+0-9.eE]+)\s*$")
 
 
@@ -109,7 +120,6 @@ def parse_route_requests(text: str, codec: Codec | None = None) -> tuple[tuple[f
     if not items:
         return ()
     codec = codec or Codec()
-    (x_lo, x_hi), (y_lo, y_hi) = codec.limits("GoalX"), codec.limits("GoalY")
     timed = []
     for n, item in enumerate(items, start=1):
         m = _SCRIPT_ITEM.match(item)
@@ -119,9 +129,8 @@ def parse_route_requests(text: str, codec: Codec | None = None) -> tuple[tuple[f
         t, x, y = (float(m[k]) for k in ("t", "x", "y"))
         if not all(math.isfinite(v) for v in (t, x, y)) or t < 0:
             raise ValueError(f"route request {n} {item.strip()!r}: time must be >= 0 and all values finite")
-        if not (x_lo <= x <= x_hi and y_lo <= y <= y_hi):
-            raise ValueError(f"route request {n} {item.strip()!r}: goal outside the DBC's range "
-                             f"[{x_lo:g}, {x_hi:g}] x [{y_lo:g}, {y_hi:g}] m")
+        if (why := goal_range_error(codec, x, y)) is not None:
+            raise ValueError(f"route request {n} {item.strip()!r}: {why}")
         if n > 255:
             raise ValueError("at most 255 route requests per run (RequestId is 1..255)")
         timed.append((t, (x, y)))
@@ -199,8 +208,9 @@ class RouteService:
         out: list[can.Message] = self.script.due(t) if self.script is not None else []
         arrived = [(m, False) for m in frames] + [(m, True) for m in out]
         accepted: RouteDecision | None = None
-        route_before, progress_before = route, progress
+        answered = False
         s = progress.s if progress is not None else 0.0
+        start: tuple | None = None  # (on_lane, anchor): where a new route starts, worked out on the first request
         for msg, own in arrived:
             if not self.wants(msg):
                 continue
@@ -210,17 +220,19 @@ class RouteService:
             if self._last is not None and req == self._last.request:
                 pass  # a repetition (the sender has not seen our answer yet): answer again, same result
             else:
-                d = decide(self.planner, req, pose, speed, decel=self.decel,
-                           on_lane=_lane_at(route_before, s) if progress is not None else None,
-                           anchor=anchor_for(route_before, progress_before))
+                if start is None:
+                    start = (_lane_at(route, s) if progress is not None else None, anchor_for(route, progress))
+                d = decide(self.planner, req, pose, speed, decel=self.decel, on_lane=start[0], anchor=start[1])
                 self.decisions.append((t, d))
                 self._last = d
                 if d.accepted:
                     accepted = d
-                    route = d.route  # the status below describes the new route, the car `behind` into it
-                    s = anchor.behind if (anchor := anchor_for(route_before, progress_before)) else 0.0
-            out.append(self._status(RouteState.DRIVING, route, s))
-        answered = any(m.arbitration_id != self._request_id for m in out)
+            # the status describes the route driven from now on (the car `anchor.behind` into a new one)
+            shown, shown_s = (accepted.route, _behind(start)) if accepted else (route, s)
+            out.append(self._status(RouteState.DRIVING, shown, shown_s))
+            answered = True
+        if accepted is not None:
+            route, s = accepted.route, _behind(start)
         if t + 1e-9 >= self._next_status_t and not answered:  # an answer is also this period's status
             out.append(self._status(RouteState.DRIVING, route, s))
             answered = True

@@ -10,8 +10,15 @@ QC_STAMP   := $(QC_VENV)/.installed
 LAYOUT     ?= paper
 OUT        ?= build/$(LAYOUT)
 STRATEGY   ?= all
-DATA       ?= build/data
+# The operating regime (a preset of bench/drive/regimes.yaml): what `make data` records, what
+# `make train` trains and where, what `make bench-run` drives in.
+REGIME     ?= robust
+DATA       ?= build/data/$(REGIME)
+WEIGHTS    ?= nets/weights/$(REGIME)
 PILOT      ?= nets
+# Extra `python -m bench record` / `python -m nets.train` arguments, e.g. RECORD_ARGS="--frames-per-behavior 500".
+RECORD_ARGS ?=
+TRAIN_ARGS ?=
 # Extra pytest arguments, e.g. `make test PYTEST_ARGS="-k planner -x"`.
 PYTEST_ARGS ?=
 # Extra `python -m bench eval` arguments, e.g. `make eval EVAL_ARGS="--routes 5 --ablations"`.
@@ -26,7 +33,7 @@ ECU_CHECK_ARGS ?= --spawn-emulator
 .PHONY: help venv test bench-run data train onnx eval ecu-c ecu-check render xodr qc benchmark clean vcan
 
 help: ## list the targets
-	@echo "selector-bench targets (variables: LAYOUT=$(LAYOUT), OUT=$(OUT)):"
+	@echo "selector-bench targets (variables: LAYOUT=$(LAYOUT), OUT=$(OUT), REGIME=$(REGIME)):"
 	@grep -E '^[a-z][a-zA-Z_-]*:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | awk -F'\t' '{printf "  make %-12s %s\n", $$1, $$2}'
 
 $(STAMP): requirements.txt pyproject.toml
@@ -50,17 +57,17 @@ venv: $(STAMP) ## create the bench's virtual environment (.venv)
 test: $(STAMP) $(QC_STAMP) ## run the whole test suite (also creates .venv-qc for the ASAM checker)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-bench-run: $(STAMP) ## the main job: LAYOUT's route driven by the networks, every STRATEGY over the CAN bus, report in OUT
-	$(PY) -m bench run --layout $(LAYOUT) --out $(OUT) --strategy $(STRATEGY) --pilot $(PILOT)
+bench-run: $(STAMP) ## the main job: LAYOUT's route driven by the networks of REGIME, every STRATEGY over the CAN bus, report in OUT
+	$(PY) -m bench run --layout $(LAYOUT) --out $(OUT) --strategy $(STRATEGY) --pilot $(PILOT) --regime $(REGIME)
 
-data: $(STAMP) ## record the behaviour networks' datasets into DATA with the expert driver (~4 min on 2 cores)
-	$(PY) -m bench record --out $(DATA)
+data: $(STAMP) ## record the behaviour networks' datasets of REGIME into DATA (build/data/REGIME) with the expert driver (~4 min on 2 cores)
+	$(PY) -m bench record --regime $(REGIME) --out $(DATA) $(RECORD_ARGS)
 
-train: $(STAMP) ## train the four behaviour networks from DATA into nets/weights (the shipped weights)
-	$(PY) -m nets.train --data $(DATA) --out nets/weights
+train: $(STAMP) ## train the four behaviour networks from DATA into WEIGHTS (nets/weights/REGIME, the shipped weights)
+	$(PY) -m nets.train --data $(DATA) --out $(WEIGHTS) $(TRAIN_ARGS)
 
-onnx: $(STAMP) ## the behaviour networks as ONNX (one file each + stacked.onnx, with their metadata) into ONNX_OUT, checked against torch
-	$(PY) -m nets.export_onnx --out $(ONNX_OUT) --stacked --check
+onnx: $(STAMP) ## the behaviour networks of WEIGHTS as ONNX (one file each + stacked.onnx, with their metadata) into ONNX_OUT, checked against torch
+	$(PY) -m nets.export_onnx --weights $(WEIGHTS) --out $(ONNX_OUT) --stacked --check
 
 eval: $(STAMP) ## the evaluation campaign: seeded routes on several layouts, every strategy, in parallel (build/eval)
 	$(PY) -m bench eval $(EVAL_ARGS)

@@ -1,6 +1,6 @@
 """Export the behaviour networks to ONNX (and check them with ONNX Runtime).
 
-    python -m nets.export_onnx [--weights nets/weights] [--out build/onnx] [--stacked] [--check]
+    python -m nets.export_onnx [--weights nets/weights/robust] [--out build/onnx] [--stacked] [--check]
 
 One `<behavior>.onnx` per network: inputs `image` (B, 3, 60, 80) float32 0..255 RGB and `speed`
 (B, 1) m/s, output `controls` (B, 2): target_speed (m/s), steering (rad); the batch axis is
@@ -184,7 +184,7 @@ def max_difference(session, module: torch.nn.Module, images: np.ndarray, speeds:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m nets.export_onnx", description=__doc__.splitlines()[0])
-    ap.add_argument("--weights", default=None, help="weights folder (default: the shipped nets/weights)")
+    ap.add_argument("--weights", default=None, help="weights folder (default: the shipped nets/weights/robust)")
     ap.add_argument("--out", default="build/onnx", help="output folder (default %(default)s)")
     ap.add_argument("--stacked", action="store_true", help="also export all four networks as one graph")
     ap.add_argument("--check", action="store_true", help="compare ONNX Runtime with torch")

@@ -1,6 +1,6 @@
 """Batched inference: several behaviour networks on the same frame in one forward pass.
 
-    nets = BehaviorNetworks.load("nets/weights")            # checks every file (nets/weights.py)
+    nets = BehaviorNetworks.load("nets/weights/robust")            # checks every file (nets/weights.py)
     out = nets.predict(frame, speed, [Behavior.FOLLOW_LANE, Behavior.TURN_LEFT])
     out[Behavior.TURN_LEFT]  # (target_speed m/s, steering rad)
 
@@ -29,7 +29,8 @@ from .model import NETWORK_BEHAVIORS, BehaviorNet, NetConfig, network_behavior
 from .stacked import StackedNets
 from .weights import MANIFEST_NAME, WeightsError, load_network_weights, read_manifest
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights"
+WEIGHTS_ROOT = Path(__file__).resolve().parent / "weights"  # one folder per regime preset (bench/drive/regimes.yaml)
+DEFAULT_WEIGHTS = WEIGHTS_ROOT / "robust"
 
 
 class BehaviorNetworks:

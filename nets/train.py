@@ -1,6 +1,6 @@
 """Train the behaviour networks from the recorded datasets; write weights and the manifest.
 
-    python -m nets.train --data build/data --out nets/weights [--behaviors turn_left ...]
+    python -m nets.train --data build/data/robust --out nets/weights/robust [--behaviors turn_left ...]
                          [--epochs N] [--seed S]
 
 Per behaviour (`nets/dataset.py` folders): a validation split by route (whole `layout/route`
@@ -357,8 +357,8 @@ def train_all(data: str | Path, out: str | Path, behaviors: Iterable[Any] | None
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m nets.train", description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="build/data", help="dataset root with one folder per behaviour (default %(default)s)")
-    ap.add_argument("--out", default="nets/weights", help="weights folder (default %(default)s)")
+    ap.add_argument("--data", default="build/data/robust", help="dataset root with one folder per behaviour (default %(default)s)")
+    ap.add_argument("--out", default="nets/weights/robust", help="weights folder (default %(default)s)")
     ap.add_argument("--behaviors", nargs="+", metavar="B", choices=list(NETWORK_BEHAVIORS.values()),
                     help="behaviours to train (default: all four)")
     ap.add_argument("--epochs", type=int, default=TrainConfig.max_epochs, help="maximum epochs (default %(default)s)")

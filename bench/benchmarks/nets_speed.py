@@ -1,7 +1,7 @@
 """Behaviour-network inference speed: per-network latency at batch 1 on the CPU, torch and ONNX
 Runtime, and the cost of running two (and four) networks batched against one.
 
-    python -m bench.benchmarks.nets_speed [--weights nets/weights] [--rounds 15] [--calls 200]
+    python -m bench.benchmarks.nets_speed [--weights nets/weights/robust] [--rounds 15] [--calls 200]
                                           [--threads 1]
 
 The machine is shared and noisy, so every variant is timed in the same run, interleaved round
@@ -56,7 +56,7 @@ def _stats(xs: list[float]) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineErrorParser(prog="python -m bench.benchmarks.nets_speed", description=__doc__.splitlines()[0])
-    ap.add_argument("--weights", default=None, help="weights folder (default: the shipped nets/weights)")
+    ap.add_argument("--weights", default=None, help="weights folder (default: the shipped nets/weights/robust)")
     ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds (default %(default)s)")
     ap.add_argument("--calls", type=int, default=200, help="timed calls per variant and round (default %(default)s)")
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default %(default)s)")

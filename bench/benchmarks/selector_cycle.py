@@ -1,6 +1,6 @@
 """Compute per control cycle of each selector strategy: networks + selector, side by side.
 
-    python -m bench.benchmarks.selector_cycle [--weights nets/weights] [--repeats 3]
+    python -m bench.benchmarks.selector_cycle [--weights nets/weights/robust] [--repeats 3]
 
 Inputs are recorded once: the expert drives the paper layout's default route in process, and
 every pilot cycle (50 Hz) keeps the camera frame, the measured speed and the route tracker's
@@ -56,7 +56,7 @@ def record_inputs(config: RunConfig, run, plant_cfg, max_cycles: int = 5000):
 
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineErrorParser(prog="python -m bench.benchmarks.selector_cycle", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--weights", default="nets/weights")
+    ap.add_argument("--weights", default="nets/weights/robust")
     ap.add_argument("--repeats", type=int, default=3, help="passes over the recorded cycles (default 3)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:

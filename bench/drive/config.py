@@ -9,6 +9,11 @@ the file and line (or the flag) it came from. The choices are enums (`Strategy`,
 strings, config.json records them as those strings. config.json is strict JSON (no NaN, no
 Infinity). The bus fields are python-can's own options (`-i/--interface`, `-c/--channel`,
 `--bus-kwargs`) plus the bench's `--run-id`, with the same names as keys.
+
+The operating regime (`regime`: a preset of bench/drive/regimes.yaml or a regime file) with the
+run's knobs on top (`ecu_max_decel`, `ecu_max_accel`, `grip`, `turn_distance`; 0 keeps the
+regime's, or for the Turn Distance the weights') is the run's effective regime
+(`RunConfig.effective_regime`); the weights default to the regime's (`nets/weights/<name>`).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from track_tiles.render import PX_PER_M_RANGE
 from bench.bus.capture import OnCaptureLoss
 from bench.nodes.faults import FaultConfig
 from bench.nodes.route_link import parse_route_requests
+from .regime import Regime, load_regime
 
 __all__ = ["Clock", "EcuKind", "PilotKind", "RUN_RANGES", "RunConfig", "Strategy", "build_config"]
 
@@ -76,7 +82,11 @@ RUN_RANGES = {
     "fault_delay_cycles": "[1, 1000] plant cycles",
     "turn_distance": "[0, 10] m",
     "interpolation_distance": "(0, 10] m",
+    "ecu_max_decel": "[0, 20] m/s^2",
+    "ecu_max_accel": "[0, 20] m/s^2",
+    "grip": "[0, 2]",
 }
+WEIGHTS_ROOT = "nets/weights"  # the shipped weights, one folder per regime preset
 
 
 @dataclass(frozen=True)
@@ -104,7 +114,11 @@ class RunConfig:
     fault_seed: int = 0
     pilot: PilotKind = PilotKind.NETS  # nets: camera -> behaviour networks -> Behavior Selector; expert: the expert
     strategy: Strategy = Strategy.INTERPOLATION  # the selector's strategy (one per run; the CLI expands "all")
-    weights: str = "nets/weights"  # folder of the networks' weights and manifest.json
+    regime: str = "robust"  # the operating regime: a preset of bench/drive/regimes.yaml or a regime YAML path
+    ecu_max_decel: float = 0.0  # m/s^2, the ECU's braking limit; 0 = the regime's
+    ecu_max_accel: float = 0.0  # m/s^2, the ECU's acceleration limit; 0 = the regime's
+    grip: float = 0.0  # tyre friction coefficient of the plant; 0 = the regime's
+    weights: str = ""  # folder of the networks' weights and manifest.json; "" = nets/weights/<regime name>
     turn_distance: float = 0.0  # m; 0 = the networks' manifest value (the training data's); else an experiment
     blend_steering: bool = False  # interpolate steering too (the paper found it destabilising)
     interpolation: CoefficientMode = CoefficientMode.TURN_DISTANCE  # coefficient from the turn_distance (the paper's) or interpolation_distance
@@ -137,6 +151,28 @@ class RunConfig:
             parse_route_requests(self.route_requests)
         except ValueError as exc:
             raise ConfigError(f"route_requests: {exc}") from None
+        self.effective_regime()  # the regime loads and the knobs fit it
+
+    def effective_regime(self, weights_turn_distance: float | None = None) -> Regime:
+        """The run's regime: the preset or file `regime` with the knobs that are set; the Turn
+        Distance is `turn_distance` if set, else the weights' (`weights_turn_distance`, their
+        training data's), else the regime's."""
+        return load_regime(self.regime).with_overrides(
+            ecu_max_decel=self.ecu_max_decel, ecu_max_accel=self.ecu_max_accel, grip=self.grip,
+            turn_distance=self.turn_distance or weights_turn_distance)
+
+    def weights_folder(self) -> str:
+        """`weights`, or the regime's shipped weights: nets/weights/<regime name> of the working
+        directory (a checkout; shown as that short path), else of the installed package."""
+        if self.weights:
+            return self.weights
+        name = load_regime(self.regime).name
+        here = f"{WEIGHTS_ROOT}/{name}"
+        if Path(here).is_dir():
+            return here
+        import nets  # its package folder (nets/__init__ imports nothing heavy)
+
+        return str(Path(nets.__file__).resolve().parent / "weights" / name)
 
     def faults(self) -> FaultConfig:
         return FaultConfig(drop_pct=self.fault_drop_pct, corrupt_pct=self.fault_corrupt_pct,
@@ -167,9 +203,16 @@ def _typed(name: str, value: Any, default: Any, source: str) -> Any:
         value = float(value)
     if not isinstance(value, want) or isinstance(value, bool) != isinstance(default, bool):
         raise ConfigError(f"{source}: `{name}` must be a {'mapping' if want is dict else want.__name__}, got {value!r}")
+    shown = f"--{name.replace('_', '-')}" if source == "command line" else name
     if name in RUN_RANGES:  # here, where the file and line or the flag are still known
-        shown = f"--{name.replace('_', '-')}" if source == "command line" else name
         finite_number(shown, value, RUN_RANGES[name], source)
+    if name == "regime":  # a preset's name, or a file (its errors name their file and line)
+        try:
+            load_regime(value)
+        except ConfigError as exc:
+            if Path(value).suffix in (".yaml", ".yml", ".json") or "/" in value:
+                raise
+            raise ConfigError(f"{source}: {shown}: {exc}") from None
     return value
 
 

@@ -24,6 +24,7 @@ from selector.route import Route
 from selector.route_tracker import RouteProgress
 
 from .pilot import PilotBase
+from .regime import Regime
 
 EXPERT_RANGES = {
     "cruise_speed": "(0, 10] m/s", "turn_speed": "(0, 10] m/s", "cross_speed": "(0, 10] m/s",
@@ -55,6 +56,20 @@ class ExpertConfig:
             raise ConfigError("speeds must satisfy 0 < turn <= cross <= cruise")
         if self.lookahead_min > self.lookahead_max:
             raise ConfigError("lookahead_min must be <= lookahead_max")
+
+
+def expert_config(regime: Regime, turn_distance: float | None = None) -> ExpertConfig:
+    """The expert of `regime`: its speeds and Turn Distance (or `turn_distance`), and the default
+    planned acceleration and braking, never beyond what the regime's ECU gives (Regime.planned_*)."""
+    return ExpertConfig(cruise_speed=regime.cruise_speed, turn_speed=regime.turn_speed, cross_speed=regime.cross_speed,
+                        accel=regime.planned_accel(ExpertConfig.accel), decel=regime.planned_decel(ExpertConfig.decel),
+                        turn_distance=turn_distance or regime.turn_distance)
+
+
+def followable_speed(target: float, speed: float, cfg: ExpertConfig, horizon_s: float) -> float:
+    """`target` clipped to what the car can follow from its measured `speed` within `horizon_s`
+    at the expert's planned acceleration and braking: the followable speed label."""
+    return min(max(target, speed - cfg.decel * horizon_s), speed + cfg.accel * horizon_s)
 
 
 def window_speed(window: BehaviorWindow, cfg: ExpertConfig) -> float:

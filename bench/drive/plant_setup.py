@@ -17,13 +17,17 @@ PLANT_HZ = 100  # the DBC's VehicleState / ActuatorCommand cycle (10 ms); tests 
 
 
 def bench_plant_config(*, seed: int = 0, gui: bool = False, camera: CameraConfig | None = None,
-                       randomisation: DomainRandomisation | None = None) -> PlantConfig:
-    """The plant of a bench drive: the DBC's plant cycle, and what the caller sets."""
+                       randomisation: DomainRandomisation | None = None, grip: float | None = None) -> PlantConfig:
+    """The plant of a bench drive: the DBC's plant cycle, and what the caller sets (`grip`: the
+    regime's tyre friction; None the car's own)."""
     return PlantConfig(control_hz=PLANT_HZ, seed=seed, gui=gui, camera=camera or CameraConfig(),
-                       randomisation=randomisation or DomainRandomisation())
+                       randomisation=randomisation or DomainRandomisation(), grip=grip)
 
 
-def plant_config_for(config: RunConfig, camera: CameraConfig | None = None) -> PlantConfig:
+def plant_config_for(config: RunConfig, camera: CameraConfig | None = None, grip: float | None = None) -> PlantConfig:
     """The plant of the run `config`; `camera` as the pilot needs it (the networks: as trained;
-    the expert: the default, never rendered)."""
-    return bench_plant_config(seed=config.seed, gui=config.gui, camera=camera)
+    the expert: the default, never rendered); `grip` the run's effective regime's (None: the
+    config's regime's, with its `grip` knob)."""
+    if grip is None:
+        grip = config.effective_regime().grip
+    return bench_plant_config(seed=config.seed, gui=config.gui, camera=camera, grip=grip)

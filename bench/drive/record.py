@@ -1,7 +1,9 @@
 """Record the behaviour datasets with the expert driver: `python -m bench record --out build/data`.
 
 What is recorded (the paper's sections 3 and 4.2: recording on only inside the behaviour's
-window, one dataset per behaviour):
+window, one dataset per behaviour), in one operating regime (`--regime`, a preset of
+`bench/drive/regimes.yaml` or a regime file; default `robust`, whose numbers are the ones below;
+meta.json records it as `regime`):
 
 - Windows are those of `selector.behaviors.behavior_windows` with the expert's Turn Distance
   (0.6 m; it goes into meta.json, and the selector's Turn Distance must equal it): a turn or a
@@ -10,21 +12,28 @@ window, one dataset per behaviour):
   window.
 - Labels are the expert's clean command for the exact state the frame was rendered at: steering
   is its pure pursuit on the route's lane centre (a corrective command when the car is off the
-  line); the target speed is its planned profile in turn and crossing windows (1.0 and 1.5 m/s,
-  rising towards cruise as the car leaves the window) and the cruise speed on Follow Lane (the
-  Follow Lane network does not know that a turn is coming, as in the paper; the expert's own
-  braking before the next window is not in its label).
-- Robustness (Conditional Imitation Learning style): in a share of the episodes triangular
-  perturbations are added to the executed steering (up to 0.25 rad) and speed (up to +-25 %)
-  while the label stays the clean command; every episode starts from a pose off the lane centre
-  (+-5 cm, +-10 deg) at a speed spread over what the car meets there (turns and crossings
-  entered at 0.6-2.0 m/s: from Transition's 1.0 m/s to Follow Lane's 2.0 m/s of the basic
-  strategy, so the turn networks learn to slow down a car that arrives too fast; Follow Lane
-  from standstill to 2.2 m/s). Domain randomisation of the plant (`--randomise`) is optional.
+  line); the set-point target speed is its planned profile in turn and crossing windows (1.0 and
+  1.5 m/s, rising towards cruise as the car leaves the window) and the cruise speed on Follow Lane
+  (the Follow Lane network does not know that a turn is coming, as in the paper; the expert's own
+  braking before the next window is not in its label). The regime's `speed_label` says what the
+  speed label is: `setpoint` that target; `followable` (both presets) the target clipped to what
+  the car can follow from its measured speed v within tau = `label_horizon_s`,
+  clip(target, v - decel tau, v + accel tau) at the expert's planned braking and acceleration, and
+  the expert's executed speed command in the window is that same value (so the label is what the
+  expert did, a rate the ECU can follow, not a step it cannot).
+- Robustness (Conditional Imitation Learning style), per behaviour as the regime's `entry` says:
+  in a share of the episodes of a behaviour with `noise`, triangular perturbations are added to
+  the executed steering (up to 0.25 rad) and speed (up to +-25 %) while the label stays the clean
+  command; every episode starts from a pose off the lane centre (robust: +-5 cm, +-10 deg) at a
+  speed spread over what the car meets there (robust: turns and crossings entered at 0.6-2.0 m/s,
+  from Transition's 1.0 m/s to Follow Lane's 2.0 m/s of the basic strategy, so the turn networks
+  learn to slow down a car that arrives too fast; Follow Lane from standstill to 2.2 m/s; paper:
+  turns at 0.95-1.05 m/s and crossings at 1.45-1.55, aligned, no noise). Domain randomisation of
+  the plant (`--randomise`) is optional.
 - Episodes are short: the car is spawned on the route a little before the window (turns,
   crossings; holding its start speed until the window) or inside it (Follow Lane), driven
-  through the plant (PyBullet, 100 Hz), the ECU logic in process (the DBC's frames, no bus) and
-  the pilot at 50 Hz, and ended at the window's end, after a lane departure beyond
+  through the plant (PyBullet, 100 Hz, the regime's grip), the ECU logic in process (the DBC's
+  frames, no bus; the regime's limits) and the pilot at 50 Hz, and ended at the window's end, after a lane departure beyond
   `max_lateral_offset`, or at the time limit.
 
 Sources: random layouts (`track_tiles.generator.random_layout`) with a random route each (the
@@ -63,6 +72,9 @@ from .record_episodes import (EpisodeSpec, SourceResult, SourceTask, expert_labe
                               pulse_value, record_source, run_episode)
 from .record_sources import Source, build_source, load_source_layout, source_identity
 from bench.arguments import OneLineErrorParser
+from selector.config_checks import ConfigError
+
+from .regime import load_regime
 
 __all__ = ["BEHAVIORS", "CONTROL_HZ", "HOLDOUT_SEED_BASE", "LOOKAHEAD", "MAX_SOURCES", "PILOT_HZ", "SHIPPED_SOURCES",
            "EpisodeSpec", "NoiseConfig", "RecordConfig", "RecordSummary", "Source", "SourceResult", "SourceTask",
@@ -206,7 +218,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
                "held out for evaluation and never recorded) and the shipped layouts "
                f"{', '.join(SHIPPED_SOURCES)}. Same arguments, same bytes, whatever --workers. "
                "Existing behaviour folders in --out are replaced.")
-    ap.add_argument("--out", default="build/data", help="output root (default: %(default)s)")
+    ap.add_argument("--regime", default="robust", metavar="NAME|FILE",
+                    help="the operating regime: a preset of bench/drive/regimes.yaml (robust, paper) or a YAML file "
+                         "with one regime (default: %(default)s)")
+    ap.add_argument("--out", default="build/data/robust", help="output root (default: %(default)s)")
     ap.add_argument("--frames-per-behavior", type=int, default=RecordConfig.frames_per_behavior, metavar="N",
                     help="frames to record for each behaviour (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=0, metavar="S", help="master seed (default: %(default)s)")
@@ -220,16 +235,22 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     try:
+        regime = load_regime(args.regime)
+    except ConfigError as exc:  # a regime file's own errors name its file, line and key
+        print(f"error: --regime: {exc}", file=sys.stderr)
+        return 2
+    try:
         behaviors = tuple(b.strip() for b in args.behaviors.split(",") if b.strip())
         cfg = RecordConfig(seed=args.seed, frames_per_behavior=args.frames_per_behavior, behaviors=behaviors,
-                           backend=args.backend, randomise=args.randomise)
+                           backend=args.backend, randomise=args.randomise, regime=regime)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.workers < 1:
         print("error: --workers must be >= 1", file=sys.stderr)
         return 2
-    print(f"recording {', '.join(cfg.behaviors)}: {cfg.frames_per_behavior} frames each, seed {cfg.seed}, "
+    print(f"recording {', '.join(cfg.behaviors)} in regime {cfg.regime.name} ({cfg.regime.speed_label} speed labels): "
+          f"{cfg.frames_per_behavior} frames each, seed {cfg.seed}, "
           f"{args.workers} worker(s), camera {cfg.backend}{', domain randomisation' if cfg.randomise else ''} "
           f"-> {args.out}")
     summary = record(cfg, args.out, workers=args.workers, progress=not args.no_progress)

@@ -1,6 +1,10 @@
 """What a recording is: its settings (`RecordConfig`, `NoiseConfig`), the constants every part of
 the recorder shares, and the dataset-level meta.json it writes (`dataset_meta`). Part of the data
 recorder `bench/drive/record.py` (its docstring says what is recorded and why).
+
+The operating regime (`bench/drive/regime.py`) decides the expert (speeds, Turn Distance, planned
+acceleration and braking within the ECU's limits), the start states and noise per behaviour, the
+speed label, the plant's grip and the in-process ECU's limits; the rest is the recorder's own.
 """
 
 from __future__ import annotations
@@ -9,6 +13,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from bench.ecu.low_level import ActuatorLimits
 from bench.plant.camera import CameraConfig
 from bench.plant.simulator import DomainRandomisation, PlantConfig
 from nets.dataset import BEHAVIOR_FOLDERS, INPUT_H, INPUT_W
@@ -16,9 +21,10 @@ from selector.behaviors import Behavior
 from selector.config_checks import check_numbers, interval
 from track_tiles.generator import HOLDOUT_SEED_BASE  # seeds >= it: never recorded
 
-from .expert import ExpertConfig
+from .expert import ExpertConfig, expert_config
 from .loop import PILOT_HZ  # DriveCommand cycle
 from .plant_setup import PLANT_HZ
+from .regime import Entry, Regime, SpeedLabel, load_regime
 
 SHIPPED_SOURCES = ("loop", "city", "speedway", "paper")
 LOOKAHEAD = 3  # a source's behaviours are decided from the results of sources < index - LOOKAHEAD
@@ -54,12 +60,8 @@ class RecordConfig:
     behaviors: tuple[str, ...] = tuple(BEHAVIOR_FOLDERS)
     backend: str = "homography"  # camera backend: pixel-identical to "tiny" on the ground, 4.6x faster
     randomise: bool = False  # the plant's domain randomisation (light, camera pose, ground tint)
-    expert: ExpertConfig = field(default_factory=ExpertConfig)
-    noise: NoiseConfig = field(default_factory=NoiseConfig)
-    start_speed: dict[str, tuple[float, float]] = field(default_factory=lambda: {
-        "follow_lane": (0.0, 2.2), "turn_left": (0.6, 2.0), "turn_right": (0.6, 2.0), "cross_crossing": (0.6, 2.0)})
-    start_offset: float = 0.05  # m, lateral start offset uniform in +-this
-    start_heading_deg: float = 10.0  # start heading error uniform in +-this
+    regime: Regime = field(default_factory=lambda: load_regime("robust"))  # expert, starts, noise, labels, plant, ECU
+    noise: NoiseConfig = field(default_factory=NoiseConfig)  # the pulses, in the behaviours whose entry has noise
     preroll: tuple[float, float] = (0.05, 0.3)  # m before a turn/crossing window where the car is spawned
     repeats: dict[str, int] = field(default_factory=lambda: {
         "turn_left": 2, "turn_right": 2, "cross_crossing": 5})  # episodes per window and source
@@ -76,8 +78,7 @@ class RecordConfig:
     def __post_init__(self) -> None:
         count = lambda text: interval(text, integer=True)  # noqa: E731
         check_numbers(self, {
-            "frames_per_behavior": count("[1, 10000000]"), "start_speed": "[0, 10] m/s", "start_offset": "[0, 0.5] m",
-            "start_heading_deg": "[0, 90] deg", "preroll": "[0, 5] m", "repeats": count("[1, 1000]"),
+            "frames_per_behavior": count("[1, 10000000]"), "preroll": "[0, 5] m", "repeats": count("[1, 1000]"),
             "follow_lane_episode": "(0, 100] m", "follow_lane_spacing": "(0, 100] m",
             "follow_lane_min_window": "[0, 100] m", "follow_lane_margin": "[0, 100] m",
             "max_lateral_offset": "(0, 1] m", "time_limit": "(0, 3600] s", "shipped_every": count("[0, 1000]"),
@@ -86,9 +87,24 @@ class RecordConfig:
         if unknown or not self.behaviors:
             raise ValueError(f"behaviors must be among {', '.join(BEHAVIOR_FOLDERS)}, got {list(self.behaviors)}")
 
+    @property
+    def expert(self) -> ExpertConfig:
+        """The regime's expert driver."""
+        return expert_config(self.regime)
+
+    def entry(self, behavior: str) -> Entry:
+        """How `behavior`'s episodes start, and whether their executed commands carry noise."""
+        return self.regime.entry[behavior]
+
+    def ecu_limits(self) -> ActuatorLimits:
+        """The in-process ECU's limits: the regime's."""
+        return self.regime.actuator_limits()
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["behaviors"] = list(self.behaviors)
+        d["regime"] = self.regime.to_dict()
+        d["expert"] = asdict(self.expert)
         return d
 
 
@@ -117,12 +133,7 @@ def dataset_meta(cfg: RecordConfig) -> dict[str, Any]:
             "frame_rule": "a frame is kept when the route s at which it was rendered lies in [s_start, s_end) "
                           "of the episode's window",
         },
-        "labels": {
-            "steering": "the expert's pure-pursuit steering (rad, bicycle angle, + left) for the state the frame "
-                        "was rendered at; clean: the executed command carried the noise",
-            "target_speed": "follow_lane: the expert's cruise speed; turns and crossings: the expert's planned "
-                            "speed profile at s + preview (bench.drive.expert.ExpertDriver.target_speed)",
-        },
+        "labels": _labels(cfg),
         "camera": {
             "width": cam.width, "height": cam.height, "rate_hz": cam.rate_hz, "backend": cam.backend,
             "vfov_deg": math.degrees(car.camera_vfov), "mount_height": car.camera_height,
@@ -132,8 +143,32 @@ def dataset_meta(cfg: RecordConfig) -> dict[str, Any]:
             "preprocessing": "nets.dataset.to_net_input: cv2.resize INTER_AREA to input_width x input_height, RGB",
         },
         "plant": {"control_hz": CONTROL_HZ, "pilot_hz": PILOT_HZ, "physics_hz": PlantConfig().physics_hz,
-                  "randomisation": asdict(DomainRandomisation(enabled=cfg.randomise))},
+                  "randomisation": asdict(DomainRandomisation(enabled=cfg.randomise)), "grip": cfg.regime.grip},
+        "ecu_limits": asdict(cfg.ecu_limits()),
+        "regime": cfg.regime.to_dict(),
         "expert": asdict(e),
         "recording": {**cfg.to_dict(), "holdout_seed_base": HOLDOUT_SEED_BASE,
                       "shipped_sources": list(SHIPPED_SOURCES)},
+    }
+
+
+SETPOINT_LABEL = ("follow_lane: the expert's cruise speed; turns and crossings: the expert's planned speed profile at "
+                  "s + preview (bench.drive.expert.ExpertDriver.target_speed)")
+
+
+def _labels(cfg: RecordConfig) -> dict[str, Any]:
+    """What the labels are (meta.json `labels`)."""
+    steering = ("the expert's pure-pursuit steering (rad, bicycle angle, + left) for the state the frame was rendered "
+                "at; clean: the executed command carried the noise")
+    if cfg.regime.speed_label is SpeedLabel.SETPOINT:
+        return {"steering": steering, "target_speed": SETPOINT_LABEL, "speed_label": SpeedLabel.SETPOINT.value}
+    e = cfg.expert
+    return {
+        "steering": steering,
+        "target_speed": "clip(target, v - decel * tau, v + accel * tau) (bench.drive.expert.followable_speed): the "
+                        f"set-point target ({SETPOINT_LABEL}) clipped to what the car can follow from its measured "
+                        "speed v within tau at the expert's planned acceleration and braking; the executed speed "
+                        "command in the window is the same value (times the noise where the entry has noise)",
+        "speed_label": SpeedLabel.FOLLOWABLE.value, "tau_s": cfg.regime.label_horizon_s, "accel": e.accel,
+        "decel": e.decel,
     }

@@ -13,6 +13,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from bench.ecu.logic import EcuConfig
 from bench.nodes.ecu_link import InProcessEcu
 from bench.plant.camera import CameraConfig
 from bench.plant.simulator import DomainRandomisation, Plant, PlantConfig
@@ -23,10 +24,11 @@ from selector.command import DriveCommand
 from selector.route import Route
 from selector.route_tracker import RouteProgress, RouteTracker
 
-from .expert import ExpertDriver
+from .expert import ExpertDriver, followable_speed
 from .record_config import BEHAVIORS, CONTROL_HZ, PILOT_HZ, RecordConfig
 from .record_sources import Source, _rng, build_source
 from .plant_setup import bench_plant_config
+from .regime import SpeedLabel
 
 @dataclass(frozen=True)
 class EpisodeSpec:
@@ -93,29 +95,35 @@ def plan_episodes(cfg: RecordConfig, source: Source, windows: list[BehaviorWindo
             else:
                 spawn = max(0.0, w.s_start - float(rng.uniform(*cfg.preroll)))
                 record_end = w.s_end
-            v0 = float(rng.uniform(*cfg.start_speed[name]))
-            off = float(rng.uniform(-cfg.start_offset, cfg.start_offset))
-            hdg = math.radians(float(rng.uniform(-cfg.start_heading_deg, cfg.start_heading_deg)))
+            entry = cfg.entry(name)
+            v0 = float(rng.uniform(*entry.speed))
+            off = float(rng.uniform(-entry.offset_m, entry.offset_m))
+            hdg = math.radians(float(rng.uniform(-entry.heading_deg, entry.heading_deg)))
             n = cfg.noise
             horizon = cfg.time_limit
             steer = (_pulses(rng, horizon, n.steer_amplitude, n.steer_duration, n.steer_gap, True)
                      if rng.random() < n.steer_probability else [])
             speed = (_pulses(rng, horizon, n.speed_amplitude, n.speed_duration, n.speed_gap, False)
                      if rng.random() < n.speed_probability else [])
+            if not entry.noise:  # drawn all the same: the episode's other draws do not depend on it
+                steer, speed = [], []
             specs.append(EpisodeSpec(name, wi, rep, key, spawn, record_end, v0, off, hdg, steer, speed))
     return specs
 
 
 def expert_label(expert: ExpertDriver, behavior: Behavior, x: float, y: float, yaw: float, s: float,
-                 speed: float) -> tuple[float, float]:
+                 speed: float, label: SpeedLabel = SpeedLabel.SETPOINT,
+                 horizon_s: float = 0.2) -> tuple[float, float]:
     """(target_speed, steering): the expert's clean command for this state, as the label.
 
-    Steering: pure pursuit on the lane centre. Target speed: cruise on Follow Lane; the expert's
-    planned profile in turn and crossing windows."""
+    Steering: pure pursuit on the lane centre. Target speed: the set-point, cruise on Follow Lane
+    and the expert's planned profile in turn and crossing windows; a `followable` label clips it
+    to what the car can follow from `speed` within `horizon_s` (`followable_speed`)."""
     steer = expert.steering(x, y, yaw, s, speed)
-    if behavior is Behavior.FOLLOW_LANE:
-        return expert.cfg.cruise_speed, steer
-    return expert.target_speed(s, speed), steer
+    target = expert.cfg.cruise_speed if behavior is Behavior.FOLLOW_LANE else expert.target_speed(s, speed)
+    if label is SpeedLabel.FOLLOWABLE:
+        target = followable_speed(target, speed, expert.cfg, horizon_s)
+    return target, steer
 
 
 def _spawn_pose(route: Route, s: float, offset: float, heading_error: float) -> tuple[float, float, float]:
@@ -137,7 +145,7 @@ def run_episode(cfg: RecordConfig, source: Source, expert: ExpertDriver, plant: 
     behavior = BEHAVIORS[spec.behavior]
     x0, y0, yaw0 = _spawn_pose(route, spec.spawn_s, spec.start_offset, spec.start_heading)
     state = plant.reset(x0, y0, yaw0, speed=spec.start_speed)
-    ecu = InProcessEcu(codec)
+    ecu = InProcessEcu(codec, EcuConfig.from_dbc(codec, limits=cfg.ecu_limits()))
     tracker = RouteTracker(route)
     pilot_every = CONTROL_HZ // PILOT_HZ
     max_steer = expert.cfg.max_steer
@@ -161,7 +169,8 @@ def run_episode(cfg: RecordConfig, source: Source, expert: ExpertDriver, plant: 
             if abs(progress.lateral_offset) > cfg.max_lateral_offset:
                 end = "lane departure"
                 break
-            label = expert_label(expert, behavior, state.x, state.y, state.yaw, progress.s, state.speed)
+            label = expert_label(expert, behavior, state.x, state.y, state.yaw, progress.s, state.speed,
+                                 cfg.regime.speed_label, cfg.regime.label_horizon_s)
             if pilot:
                 before = progress.s < window.s_start
                 target = spec.start_speed if before else label[0]
@@ -227,7 +236,7 @@ class SourceResult:
 
 def plant_config(cfg: RecordConfig, seed: int = 0) -> PlantConfig:
     return bench_plant_config(seed=seed, camera=CameraConfig(backend=cfg.backend),
-                              randomisation=DomainRandomisation(enabled=cfg.randomise))
+                              randomisation=DomainRandomisation(enabled=cfg.randomise), grip=cfg.regime.grip)
 
 
 def record_source(cfg: RecordConfig, task: SourceTask) -> SourceResult:

@@ -1,6 +1,7 @@
 """The actuator-emulator process: an ECU stand-in on the bus (no simulator in it).
 
     python -m bench emulator [-i INTERFACE -c CHANNEL | --run-id ID] [--clock lockstep|realtime]
+                             [--max-accel A] [--max-decel D] [--max-steer-rate R]
 
 It runs the ECU logic of `bench/ecu/logic.py` on a python-can bus: everything it does arrives and
 leaves as frames of `can_dbc/selector_bench.dbc`, so a real ECU can take its place.
@@ -9,6 +10,9 @@ leaves as frames of `can_dbc/selector_bench.dbc`, so a real ECU can take its pla
   ActuatorCommand echoing the cycle (and EcuStatus every 100 ms of plant time);
 - realtime: it ticks on the wall clock every ActuatorCommand cycle (10 ms), with the latest
   frames, and counts late ticks.
+
+`--max-accel`, `--max-decel` (m/s^2) and `--max-steer-rate` (rad/s) are its limits (default the
+bench's ECU's, `bench/ecu/low_level.py` `ActuatorLimits`); a run passes its regime's.
 
 `--defect NAME` (the list in `bench/ecu/defects.py`) disables exactly one check: it exists
 only for the conformance suite's self-tests (`bench/ecu/defects.py`, `python -m bench ecu-check`).
@@ -25,18 +29,51 @@ import signal
 import sys
 import time
 
+import argparse
+from dataclasses import replace
+
 import can
 
 from can_dbc.codec import DbcError, load_codec
+from selector.config_checks import ConfigError, finite_number
 
 from bench.bus.selection import add_bus_arguments, config_from_args, open_bus
 from bench.bus.child import parent_alive
 from bench.arguments import OneLineErrorParser
 from .logic import ActuatorEcu, EcuConfig
 from .defects import DEFECTS, make_ecu
+from .low_level import LIMIT_RANGES, ActuatorLimits
 
 READY_PREFIX = "EMULATOR READY"
 DONE_PREFIX = "EMULATOR DONE"
+
+
+# flag -> ActuatorLimits field, for the emulator and the conformance suite (`ecu-check`)
+LIMIT_FLAGS = {"--max-accel": "max_accel", "--max-decel": "max_decel", "--max-steer-rate": "max_steer_rate"}
+
+
+def add_limit_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """--max-accel, --max-decel, --max-steer-rate; `what` says whose limits they are."""
+    default = ActuatorLimits()
+    labels = {"max_accel": "acceleration", "max_decel": "braking", "max_steer_rate": "steering rate"}
+    for flag, name in LIMIT_FLAGS.items():
+        parser.add_argument(flag, type=float, default=None, metavar="X",
+                            help=f"{what}: {labels[name]}, {LIMIT_RANGES[name]} (default {getattr(default, name):g})")
+
+
+def limits_from_args(args: argparse.Namespace) -> ActuatorLimits:
+    """The limits the flags give (the defaults where none): a ConfigError naming the flag."""
+    values = {}
+    for flag, name in LIMIT_FLAGS.items():
+        value = getattr(args, name)
+        if value is not None:
+            values[name] = finite_number(flag, value, LIMIT_RANGES[name])
+    return replace(ActuatorLimits(), **values)
+
+
+def limit_cli_args(limits: ActuatorLimits) -> list[str]:
+    """The flags that give an emulator these limits (exact: a float's repr reads back as itself)."""
+    return [part for flag, name in LIMIT_FLAGS.items() for part in (flag, repr(float(getattr(limits, name))))]
 
 
 def serve(bus, ecu: ActuatorEcu, realtime: bool, parent_pid: int | None, stop_flag: list[bool]) -> dict:
@@ -83,6 +120,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench emulator") 
                              "10 ms of wall clock (default lockstep)")
     parser.add_argument("--watchdog-cycles", type=int, default=None,
                         help="DriveCommand cycles without a valid frame before SAFE_STOP (default: the DBC's, 5)")
+    add_limit_arguments(parser, "the ECU's limit")
     parser.add_argument("--dbc", default=None, help="DBC file (default can_dbc/selector_bench.dbc)")
     parser.add_argument("--parent-pid", type=int, default=None, help="end when this process ends (0: never)")
     parser.add_argument("--ignore-sigint", action="store_true", help="ignore Ctrl-C (the bench stops us with SIGTERM)")
@@ -93,9 +131,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench emulator") 
 
     overrides = {} if args.watchdog_cycles is None else {"watchdog_cycles": args.watchdog_cycles}
     try:
+        overrides["limits"] = limits_from_args(args)
         codec = load_codec(args.dbc, receives=ActuatorEcu.RECEIVES, sends=ActuatorEcu.SENDS)
         ecu_config = EcuConfig.from_dbc(codec, **overrides)
-    except DbcError as exc:
+    except (DbcError, ConfigError) as exc:
         return _bad_input(str(exc))
     except ValueError as exc:
         return _bad_input(f"--watchdog-cycles: {exc}")
@@ -114,7 +153,9 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench emulator") 
         return _bad_input(str(exc))
     try:
         defect = f" DEFECT={args.defect}" if args.defect else ""
-        print(f"{READY_PREFIX} {config.describe()} clock={args.clock}{defect}", flush=True)
+        lim = ecu_config.limits
+        print(f"{READY_PREFIX} {config.describe()} clock={args.clock} limits={lim.max_accel:g}/{lim.max_decel:g} m/s^2,"
+              f"{lim.max_steer_rate:g} rad/s{defect}", flush=True)
         totals = serve(bus, ecu, args.clock == "realtime", args.parent_pid, stop_flag)
     finally:
         bus.shutdown()

@@ -11,12 +11,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from selector.command import DriveCommand
+from selector.config_checks import check_numbers
 
 from bench.plant.signals import ActuatorInput
 
 
+# The interval of each limit (selector/config_checks.py): a ConfigError (a ValueError) outside.
+LIMIT_RANGES = {"max_speed": "(0, 10] m/s", "max_accel": "(0, 20] m/s^2", "max_decel": "(0, 20] m/s^2",
+                "max_steer": "(0, 1.5] rad", "max_steer_rate": "(0, 100] rad/s"}
+
+
 @dataclass(frozen=True)
 class ActuatorLimits:
+    """The ECU's limits. The defaults are the bench's ECU; a regime (bench/drive/regime.py) or the
+    emulator's --max-accel / --max-decel / --max-steer-rate set others."""
+
     max_speed: float = 3.0  # m/s
     max_accel: float = 2.0  # m/s^2, rise of the wheel-speed target
     max_decel: float = 3.0  # m/s^2, fall of the wheel-speed target
@@ -24,9 +33,7 @@ class ActuatorLimits:
     max_steer_rate: float = 6.0  # rad/s, of the steering target
 
     def __post_init__(self) -> None:
-        for name in ("max_speed", "max_accel", "max_decel", "max_steer", "max_steer_rate"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0")
+        check_numbers(self, LIMIT_RANGES)
 
 
 @dataclass(frozen=True)

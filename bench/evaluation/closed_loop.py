@@ -1,6 +1,6 @@
 """Closed-loop check of each network alone on its own manoeuvre, on layouts no training data came from.
 
-    python -m bench closed-loop [--trials 20] [--weights nets/weights] [--out build/closed_loop]
+    python -m bench closed-loop [--trials 20] [--weights nets/weights/robust] [--out build/closed_loop]
 
 A trial: a seeded random route on a held-out random layout (generator seed >= 10000, see
 bench/drive/record.py) that contains the behaviour's window (Follow Lane: a Follow Lane window of at
@@ -174,8 +174,8 @@ def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margi
 def build_parser(prog: str = "python -m bench closed-loop") -> argparse.ArgumentParser:
     ap = OneLineErrorParser(prog=prog, description=__doc__.split("\n\n")[0],
                                  epilog=__doc__.split("\n\n", 2)[2], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--weights", default="nets/weights",
-                    help="folder of the networks' weights and manifest.json (default nets/weights, shipped)")
+    ap.add_argument("--weights", default="nets/weights/robust",
+                    help="folder of the networks' weights and manifest.json (default nets/weights/robust, shipped)")
     ap.add_argument("--trials", type=int, default=20, help=f"trials per behaviour, 1..{MAX_TRIALS} (default 20)")
     ap.add_argument("--seed", type=int, default=0,
                     help="seed of the trials' layouts, routes and windows: same seed, same trials (default 0)")

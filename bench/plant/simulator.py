@@ -37,7 +37,8 @@ Actuators, applied at every physics step:
 Ground: the layout's texture (`track_tiles.render.ground_texture`) mapped exactly onto world
 x in [0, cols], y in [0, rows] (image north up), a grass surround beyond, on an infinite collision
 plane. Bullet multiplies the two bodies' friction coefficients: the ground's is 1.0, so the
-tyre/ground friction is the URDF's tyre friction (CarSpec.tyre_friction).
+tyre/ground friction is the URDF's tyre friction (CarSpec.tyre_friction), or `PlantConfig.grip`
+where set (the regime's grip: each wheel's lateral friction set with changeDynamics at each reset).
 """
 
 from __future__ import annotations
@@ -110,8 +111,10 @@ class PlantConfig:
     car: CarSpec = DEFAULT_CAR
     settle_steps: int = 20  # physics steps at rest after placing the car, before t = 0
     solver_iterations: int = 50
+    grip: float | None = None  # tyre friction coefficient; None: the car's (CarSpec.tyre_friction, in the URDF)
 
     def __post_init__(self) -> None:
+        check_numbers(self, {"grip": "(0, 2]"})
         if self.physics_hz <= 0 or self.control_hz <= 0:
             raise ValueError("physics_hz and control_hz must be > 0")
         if self.physics_hz % self.control_hz:
@@ -260,6 +263,9 @@ class Plant:
         # multibody): rolling resistance is the bearing torque, aerodynamic drag is negligible.
         for link in [-1] + list(self._joint.values()):
             p.changeDynamics(b, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        if self.config.grip is not None:  # the regime's grip instead of the URDF's tyre friction
+            for link in self._wheel_links:
+                p.changeDynamics(b, link, lateralFriction=self.config.grip, physicsClientId=c)
 
     # ------------------------------------------------------------------ episode
     def _draw_randomisation(self) -> EpisodeRandomisation:

@@ -20,7 +20,7 @@ from can_dbc.codec import Codec
 from selector.route_tracker import RouteTracker
 
 REPO = Path(__file__).resolve().parents[2]
-WEIGHTS = REPO / "nets" / "weights"
+WEIGHTS = REPO / "nets" / "weights" / "robust"
 
 
 def _run(tmp_path, strategy: str, **kw):

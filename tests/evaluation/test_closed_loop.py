@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 @pytest.mark.slow
 def test_one_trial_per_network_hands_over_inside_the_window(tmp_path):
-    trials = run_trials("nets/weights", 1, tmp_path, seed=7, progress=False)
+    trials = run_trials("nets/weights/robust", 1, tmp_path, seed=7, progress=False)
     assert [t.behavior for t in trials] == [b.name for b in NETWORKS]
     for t in trials:
         assert t.window[0] >= MIN_HANDOVER_S
@@ -27,7 +27,7 @@ def test_one_trial_per_network_hands_over_inside_the_window(tmp_path):
 def test_only_the_networks_asked_for(tmp_path):
     from selector.behaviors import Behavior
 
-    trials = run_trials("nets/weights", 1, tmp_path, seed=3, progress=False, behaviors=(Behavior.TURN_RIGHT,))
+    trials = run_trials("nets/weights/robust", 1, tmp_path, seed=3, progress=False, behaviors=(Behavior.TURN_RIGHT,))
     assert [t.behavior for t in trials] == ["TURN_RIGHT"]
 
 
@@ -53,7 +53,7 @@ def test_cli_refuses_bad_input_in_one_line(args, names):
 
 def test_no_trials_is_refused_by_the_api_too(tmp_path):
     with pytest.raises(ValueError, match="trials"):
-        run_trials("nets/weights", 0, tmp_path, progress=False)
+        run_trials("nets/weights/robust", 0, tmp_path, progress=False)
 
 
 def test_every_option_has_help():

@@ -58,7 +58,8 @@ def test_wheel_holds_every_package_and_its_data(wheel):
     missing = [f for f in _tree_files() if f not in names]
     assert not missing, f"not in the wheel (add the package or its data to pyproject.toml): {missing}"
     for data in ("can_dbc/selector_bench.dbc", "can_dbc/c/e2e.c", "can_dbc/c/e2e.h", "track_tiles/layouts/paper.yaml",
-                 "nets/weights/manifest.json", "nets/weights/turn_left.safetensors", "vehicle_urdf/car.urdf",
+                 "nets/weights/robust/manifest.json", "nets/weights/robust/turn_left.safetensors",
+                 "bench/drive/regimes.yaml", "vehicle_urdf/car.urdf",
                  "bench/evaluation/templates/report.html.j2"):
         assert data in names
     assert not [n for n in names if n.startswith(("tests/", "build/", "docs/"))]

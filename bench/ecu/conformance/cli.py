@@ -24,7 +24,7 @@ from bench.bus.selection import (BusConfig, add_bus_arguments, config_from_args,
                                  open_bus)
 
 from ..defects import DEFECTS
-from ..emulator import READY_PREFIX
+from ..emulator import READY_PREFIX, add_limit_arguments, limit_cli_args, limits_from_args
 from ..logic import EcuConfig
 from .report import run_check
 from .session import CheckError
@@ -56,6 +56,7 @@ def build_parser(prog: str = "python -m bench ecu-check") -> argparse.ArgumentPa
                         "as the bench's lockstep)")
     p.add_argument("--watchdog-cycles", type=int, default=None,
                    help="the ECU's watchdog if it is not the DBC's WatchdogCycles (as the emulator's option)")
+    add_limit_arguments(p, "the ECU's declared limit R9 judges against (with --spawn-emulator also the emulator's)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--show", type=int, default=4, help="evidence frames shown per requirement (default 4)")
     return p
@@ -86,6 +87,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench ecu-che
         codec = Codec()
         overrides = {} if args.watchdog_cycles is None else {"watchdog_cycles": args.watchdog_cycles}
         try:
+            overrides["limits"] = limits_from_args(args)
             ecu_config = EcuConfig.from_dbc(codec, **overrides)
         except ValueError as exc:
             raise CheckError(str(exc)) from exc
@@ -94,6 +96,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench ecu-che
                 config = _spawn_bus(args)
                 extra = ["--clock", args.clock, *(["--watchdog-cycles", str(args.watchdog_cycles)]
                                                   if args.watchdog_cycles is not None else []),
+                         *limit_cli_args(ecu_config.limits),
                          *(["--defect", args.emulator_defect] if args.emulator_defect else [])]
                 emulator = stack.enter_context(ChildProcess("actuator emulator", "bench.ecu.emulator",
                                                             [*config.to_cli_args(), "--ignore-sigint", *extra],

@@ -18,6 +18,10 @@ Augmentation: brightness and contrast jitter per frame and a small per-channel g
 of the room and the print of the mats vary). No horizontal flip: it would turn a right-hand-
 traffic lane into a left-hand one and a left turn into a right turn.
 
+The operating regime the data was recorded in (meta.json `regime`, a plain mapping: nets/ knows
+nothing of the bench's regimes) is copied into the manifest as `regime`; every behaviour's dataset
+must have the same one (or none), and networks kept from an earlier manifest must have it too.
+
 The entry interface (manifest `networks.<b>.entry_interface`, for the interface-aware selector):
 from each episode's first frame (where the recording hands the car to the behaviour) the 5th,
 50th and 95th percentiles of measured speed, heading error, lateral offset and distance to the
@@ -294,6 +298,7 @@ def train_all(data: str | Path, out: str | Path, behaviors: Iterable[Any] | None
     camera, turn_distance = first.meta.get("camera"), first.meta.get("turn_distance")
     if not isinstance(camera, dict) or turn_distance is None:
         raise DatasetError(f"{first.path}: meta.json lacks 'camera' or 'turn_distance'")
+    regime = _regime_of(datasets)
     for b, ds in datasets.items():
         bad = camera_mismatches(camera, ds.meta.get("camera") or {})
         if bad:
@@ -312,11 +317,12 @@ def train_all(data: str | Path, out: str | Path, behaviors: Iterable[Any] | None
         from .weights import read_manifest
 
         old = read_manifest(out)
-        if not camera_mismatches(camera, old["camera"]) and old.get("turn_distance") == turn_distance:
+        if (not camera_mismatches(camera, old["camera"]) and old.get("turn_distance") == turn_distance
+                and old.get("regime") == regime):
             networks = {k: v for k, v in old["networks"].items() if network_behavior(k) not in wanted}
         elif any(network_behavior(k) not in wanted for k in old["networks"]):
-            raise DatasetError(f"{manifest_path}: the networks there were trained on other camera settings or "
-                               "turn distance; retrain all of them (or write to another folder)")
+            raise DatasetError(f"{manifest_path}: the networks there were trained on other camera settings, "
+                               "turn distance or regime; retrain all of them (or write to another folder)")
     out.mkdir(parents=True, exist_ok=True)
     for b in wanted:
         ds = datasets[b]
@@ -337,6 +343,7 @@ def train_all(data: str | Path, out: str | Path, behaviors: Iterable[Any] | None
                  "behaviors": {n: v["data_hash"] for n, v in networks.items()}},
         "turn_distance": turn_distance,
         "stop_distance": first.meta.get("stop_distance"),
+        "regime": regime,
         "camera": camera,
         "camera_checked_keys": list(CAMERA_KEYS),
         "input": {"image": f"(B, 3, {first.images.shape[1]}, {first.images.shape[2]}) float 0..255 RGB "
@@ -353,6 +360,24 @@ def train_all(data: str | Path, out: str | Path, behaviors: Iterable[Any] | None
         log(f"trained {len(wanted)} network(s) in {total:.0f} s -> {out}/ ({', '.join(weights_file_name(b) for b in wanted)}, "
             "manifest.json)")
     return manifest
+
+
+def _regime_of(datasets: Mapping[Behavior, BehaviorDataset]) -> dict[str, Any] | None:
+    """The regime every dataset was recorded in (meta.json `regime`; None for data from before
+    regimes were recorded); a DatasetError naming the first that differs."""
+    items = list(datasets.values())
+    regime = items[0].meta.get("regime")
+    for ds in items[1:]:
+        other = ds.meta.get("regime")
+        if other != regime:
+            def name(r: Any) -> str:
+                return repr(r.get("name")) if isinstance(r, dict) else "none"
+            keys = sorted(k for k in set(regime or {}) | set(other or {})
+                          if (regime or {}).get(k) != (other or {}).get(k))
+            raise DatasetError(f"{ds.path}: recorded in regime {name(other)}, {items[0].path} in {name(regime)} "
+                               f"(differ in: {', '.join(keys)}); the behaviours of one set of weights share "
+                               "one regime")
+    return regime
 
 
 def main(argv: list[str] | None = None) -> int:

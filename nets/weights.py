@@ -1,10 +1,13 @@
 """The shipped weights: one safetensors file per network plus `manifest.json`, loaded without
 executing code.
 
-    nets/weights/manifest.json               what was trained from what, and how well (below)
-    nets/weights/follow_lane.safetensors     one network's tensors (float32, BehaviorNet names)
-    nets/weights/turn_left.safetensors       + metadata: format, behaviour, NetConfig, camera
+    nets/weights/<regime>/manifest.json            what was trained from what, and how well (below)
+    nets/weights/<regime>/follow_lane.safetensors  one network's tensors (float32, BehaviorNet names)
+    nets/weights/<regime>/turn_left.safetensors    + metadata: format, behaviour, NetConfig, camera
     ...
+
+One folder per operating regime the bench ships weights for (`robust`, `paper`; the regimes are
+the bench's, bench/drive/regimes.yaml).
 
 safetensors is a JSON header plus raw little-endian tensor bytes: reading one cannot run code
 (unlike a pickled `.pt` file); header, metadata and tensors are read by the safetensors library.
@@ -18,7 +21,8 @@ manifest without one of the networks.
 
 The manifest (`format` "selector-bench-behavior-networks", `format_version` 1): `data` (root,
 dataset hash, per-behaviour hashes), `turn_distance` and `stop_distance` of the data (the
-selector's Turn Distance must equal it), `camera` (the dataset's camera settings, input size
+selector's Turn Distance must equal it), `regime` (the operating regime the data was recorded in,
+copied from its meta.json as a plain mapping; absent or null for weights from before regimes), `camera` (the dataset's camera settings, input size
 included), `input`/`outputs` conventions, `training` (seed, threads, epochs, total time, torch
 version), and `networks.<behavior>`: file, sha256, NetConfig, parameter count, frame and route
 counts of the train/validation split, validation MSE of speed and steering (and the MSE of

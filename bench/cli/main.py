@@ -31,7 +31,7 @@ from bench.arguments import OneLineErrorParser
 RUN_FLAGS = ("layout", "route", "texture_px_per_m", "turn_max_radius", "time_limit", "seed", "gui", "ecu",
              "interface", "channel", "run_id", "capture_formats", "clock", "fault_drop_pct", "fault_corrupt_pct",
              "fault_duplicate_pct", "fault_delay_pct", "fault_delay_cycles", "fault_seed", "pilot", "weights",
-             "turn_distance", "blend_steering", "interpolation", "interpolation_distance", "camera_backend", "video",
+             "regime", "ecu_max_decel", "ecu_max_accel", "grip", "turn_distance", "blend_steering", "interpolation", "interpolation_distance", "camera_backend", "video",
              "route_requests", "on_capture_loss")
 
 # Commands with their own command line: name -> (module with main(argv, prog), help in `python -m bench --help`)
@@ -155,12 +155,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(format_route(first.route))
     where = {EcuKind.EMULATOR: "over the CAN bus to the actuator-emulator process",
              EcuKind.EXTERNAL: "over the CAN bus to the external ECU", EcuKind.INPROCESS: "ECU in process"}[base.ecu]
+    regime = base.effective_regime()
+    print(f"regime   {regime.name}: Follow Lane {regime.cruise_speed:g} m/s, turns {regime.turn_speed:g}, crossings "
+          f"{regime.cross_speed:g}; ECU {regime.ecu_max_accel:g} / {regime.ecu_max_decel:g} m/s^2, "
+          f"{regime.ecu_max_steer_rate:g} rad/s; grip {regime.grip:g}")
     if expert:
         print(f"driving  the route with the expert driver on the PyBullet plant, {base.clock.value}, {where} ...",
               flush=True)
     else:
-        print(f"driving  the route with the behaviour networks ({_shown(Path(base.weights))}) chosen by the Behavior "
-              f"Selector, {len(configs)} strateg{'y' if len(configs) == 1 else 'ies'} "
+        print(f"driving  the route with the behaviour networks ({_shown(Path(base.weights_folder()))}) chosen by the "
+              f"Behavior Selector, {len(configs)} strateg{'y' if len(configs) == 1 else 'ies'} "
               f"({', '.join(c.strategy.value for c in configs)}), {base.clock.value}, {where}", flush=True)
     results = []
     ran: list[Path] = []  # run folders with results, for the report, however the runs ended
@@ -243,7 +247,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="nets (default): camera -> behaviour networks -> Behavior Selector; expert: the map-aware "
                         "expert driver (the teacher of the networks)")
     s.add_argument("--strategy", help=f"all (default) or comma-separated of: {', '.join(Strategy)}")
-    s.add_argument("--weights", help="networks' folder with manifest.json (default nets/weights, shipped)")
+    s.add_argument("--regime", metavar="NAME|FILE",
+                   help="the operating regime: a preset of bench/drive/regimes.yaml (robust, the default; paper) or a "
+                        "YAML file with one regime: the expert's and the selector's speeds, the ECU's limits, the "
+                        "plant's grip; where it (with the knobs below) differs from the regime the weights were "
+                        "trained in, the run warns")
+    s.add_argument("--weights", help="networks' folder with manifest.json (default nets/weights/<regime>, shipped)")
+    s.add_argument("--ecu-max-decel", type=float, metavar="M_S2",
+                   help="the ECU's braking limit in m/s^2 (default: the regime's); the selector plans within it")
+    s.add_argument("--ecu-max-accel", type=float, metavar="M_S2",
+                   help="the ECU's acceleration limit in m/s^2 (default: the regime's)")
+    s.add_argument("--grip", type=float, help="the plant's tyre friction coefficient (default: the regime's)")
     s.add_argument("--turn-distance", type=float,
                    help="selector's Turn Distance in m (default: the networks' manifest, i.e. the training data's; "
                         "another value is an experiment and is warned about)")

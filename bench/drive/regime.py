@@ -27,8 +27,8 @@ from selector.config_checks import ConfigError, check_numbers, finite_number, in
 
 from bench.ecu.low_level import ActuatorLimits
 
-__all__ = ["ENTRY_BEHAVIORS", "Entry", "PRESETS_FILE", "Regime", "SpeedLabel", "load_regime", "preset_names",
-           "read_regimes", "weights_mismatch"]
+__all__ = ["ENTRY_BEHAVIORS", "Entry", "PRESETS_FILE", "Regime", "RegimeCheck", "SpeedLabel", "load_regime",
+           "preset_names", "read_regimes", "weights_mismatch"]
 
 PRESETS_FILE = Path(__file__).with_name("regimes.yaml")
 ENTRY_BEHAVIORS = ("follow_lane", "turn_left", "turn_right", "cross_crossing")  # nets.dataset's folders
@@ -169,12 +169,25 @@ class Regime:
         return out
 
 
-def weights_mismatch(run: Regime, manifest: Mapping[str, Any]) -> list[str]:
-    """The run's regime against the regime its weights were trained with (`manifest["regime"]`).
-    Weights without one (trained before regimes were recorded): that, and their Turn Distance."""
+@dataclass(frozen=True)
+class RegimeCheck:
+    """A run's effective regime and where it differs from its weights' (`weights_mismatch`)."""
+
+    regime: Regime
+    mismatch: tuple[str, ...] = ()
+
+    def summary(self) -> dict[str, Any]:
+        """summary.json's `regime` (the name) and `regime_mismatch` (one line per difference)."""
+        return {"regime": self.regime.name, "regime_mismatch": list(self.mismatch)}
+
+
+def weights_mismatch(run: Regime, manifest: Mapping[str, Any], source: str = "the weights' manifest") -> list[str]:
+    """The run's regime against the regime its weights were trained with (`manifest["regime"]`;
+    a malformed one is a ConfigError naming `source`). Weights without one (trained before regimes
+    were recorded): that, and their Turn Distance."""
     recorded = manifest.get("regime")
     if recorded is not None:
-        return run.differences(Regime.from_dict(recorded, "the weights' manifest: regime"))
+        return run.differences(Regime.from_dict(recorded, f"{source}: regime"))
     out = [f"{NO_REGIME}: only their Turn Distance is checked"]
     trained = manifest.get("turn_distance")
     if trained is not None and not _same(run.turn_distance, trained):

@@ -31,7 +31,8 @@ from track_tiles.spec import DEFAULT_SPEC
 from track_tiles.surface import RoadSurface
 from can_dbc.codec import Codec
 
-from bench.ecu.emulator import READY_PREFIX as EMULATOR_READY
+from bench.ecu.emulator import READY_PREFIX as EMULATOR_READY, limit_cli_args
+from bench.ecu.logic import EcuConfig
 from bench.bus.selection import BusConfig, new_run_id, open_bus, resolve_bus_config
 from bench.bus.capture import CaptureWatch, start_capture
 from bench.bus.child import ChildProcess
@@ -41,11 +42,12 @@ from bench.nodes.ecu_link import CanEcu, InProcessEcu, RealTimeCanEcu
 from bench.nodes.route_link import RouteService, ScriptedCommandCentre, parse_route_requests
 from bench.nodes.faults import make_injector
 from .loop import DriveConfig, DriveInterrupted, DriveOutputError, DriveResult, drive
-from .expert import ExpertConfig, ExpertDriver
+from .expert import ExpertDriver, expert_config
 from .figures import path_overlay, speed_figure
 from .metrics import read_time_series
 from .pilot import Pilot, PilotResults
 from .plant_setup import plant_config_for
+from .regime import RegimeCheck
 from .run_folder import (EVENTS, PATH_PNG, ROUTE_PNG, ROUTE_REQUESTS, SERIES, SPEED_PNG, SUMMARY, SWITCHES, VIDEO,
                          RunFolder)
 from bench.output import OutputError, writing
@@ -146,20 +148,22 @@ def drive_configured(config: RunConfig, run: PreparedRun, log=print, progress: s
     `progress`: the label of a progress bar over the route (none if None)."""
     pilot: Pilot
     if config.pilot is PilotKind.EXPERT:
-        expert_cfg = ExpertConfig()
+        regime = RegimeCheck(config.effective_regime())  # no weights to differ from
+        expert_cfg = expert_config(regime.regime)
         pilot, effective, title = ExpertDriver(run.route, expert_cfg), {"expert": expert_cfg}, \
             f"{run.layout.name}: expert driver"
-        plant_cfg = plant_config_for(config)
+        plant_cfg = plant_config_for(config, grip=regime.regime.grip)
     else:
         from .selector_pilot import build_selector_pilot  # torch is imported only for network runs
 
         pilot, plant_cfg, effective = build_selector_pilot(config, run, log)
+        regime = pilot.regime
         title = f"{run.layout.name}: {config.strategy.value} selector"
     if progress is None:
-        return drive_pilot(config, run, pilot, plant_cfg, effective, title, log)
+        return drive_pilot(config, run, pilot, plant_cfg, effective, title, log, regime)
     bar = ProgressPilot(pilot, progress)
     try:
-        return drive_pilot(config, run, bar, plant_cfg, effective, title, log)
+        return drive_pilot(config, run, bar, plant_cfg, effective, title, log, regime)
     finally:
         bar.close()
 
@@ -211,8 +215,13 @@ class ProgressPilot:
 
 
 def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: PlantConfig, effective: dict,
-                title: str, log=print) -> DrivenRun:
+                title: str, log=print, regime: RegimeCheck | None = None) -> DrivenRun:
     """Drive the planned route with `pilot` on the plant; results into `config.out`.
+
+    `regime` is the run's effective regime (default: the config's) and its mismatch with the
+    weights: the ECU gets its limits (the emulator as flags, the in-process ECU as its config; an
+    external ECU declares its own, which the regime stands for), config.json and summary.json
+    record it.
 
     With `ecu="emulator"` (the default) the commands cross a CAN bus to the actuator-emulator
     process and back, and a capture process logs the bus; with `ecu="inprocess"` the same ECU
@@ -221,6 +230,8 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
     series; its `results()` go into summary.json and switches.json.
     """
     folder = RunFolder(config.out)
+    regime = regime or RegimeCheck(config.effective_regime())
+    limits = regime.regime.actuator_limits()
     drive_cfg = DriveConfig(time_limit=config.time_limit, on_capture_loss=config.on_capture_loss)
     codec = Codec()
     script = parse_route_requests(config.route_requests)
@@ -235,7 +246,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
     try:
         with ExitStack() as stack:
             if config.ecu is EcuKind.INPROCESS:
-                actuation = InProcessEcu(codec, faults=faults)
+                actuation = InProcessEcu(codec, EcuConfig.from_dbc(codec, limits=limits), faults=faults)
             else:
                 bus_config = run_bus_config(config)
                 bus_desc = bus_config.describe()
@@ -245,11 +256,14 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                 watch = CaptureWatch(capture)
                 if config.ecu is EcuKind.EXTERNAL:
                     log(f"ecu      external ECU on that bus (the bench starts no emulator), {config.clock}; "
-                        f"capture pid {capture.pid} -> {capture.log_path.name}")
+                        f"capture pid {capture.pid} -> {capture.log_path.name}; its declared limits, the regime's "
+                        f"{limits.max_accel:g} / {limits.max_decel:g} m/s^2 and {limits.max_steer_rate:g} rad/s, "
+                        "are what the selector plans with")
                 else:
                     emulator = stack.enter_context(ChildProcess(
                         "actuator emulator", "bench.ecu.emulator",
-                        [*bus_config.to_cli_args(), "--ignore-sigint", "--clock", config.clock.value], EMULATOR_READY))
+                        [*bus_config.to_cli_args(), "--ignore-sigint", "--clock", config.clock.value,
+                         *limit_cli_args(limits)], EMULATOR_READY))
                     log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
                         f"{capture.log_path.name}")
                 run_id = f"--run-id {bus_config.run_id} " if bus_config.host_local and bus_config.run_id else ""
@@ -263,7 +277,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                     actuation = CanEcu(bus, codec, faults=faults)
                 stack.callback(actuation.close)
             folder.write_config(config, bus=bus_desc, plant=plant_cfg, drive=drive_cfg, faults=config.faults(),
-                                **effective)
+                                regime=regime.regime.to_dict(), **effective)
             with Plant(run.layout, plant_cfg) as plant:
                 sink = pilot.on_frame if pilot.uses_camera else None  # no camera user: no frame is rendered
                 if config.video:
@@ -279,7 +293,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
         if result is not None:
             extra = {"layout": run.layout.name, "route": config.route, "pilot": config.pilot.value,
                      "ecu": config.ecu.value, "bus": bus_desc, "clock": config.clock.value,
-                     "capture": watch.summary() if watch else None}
+                     "capture": watch.summary() if watch else None, **regime.summary()}
             if faults is not None:
                 extra["faults_inserted"] = faults.counts
             if realtime is not None:

@@ -30,13 +30,15 @@ from selector.behaviors import Behavior
 from selector.command import DriveCommand
 from selector.interface import VehicleState, interfaces_from_networks_manifest
 from selector.route_tracker import RouteProgress
-from selector.selector_config import CoefficientMode, SelectorConfig, Strategy, resolve_turn_distance
+from selector.selector_config import CoefficientMode, SelectorConfig, Strategy
 
 from bench.plant.camera import CameraConfig, camera_settings
 from bench.plant.simulator import PlantConfig
 from .config import RunConfig
+from .expert import ExpertConfig
 from .pilot import PilotBase, PilotResults
 from .plant_setup import plant_config_for
+from .regime import RegimeCheck, weights_mismatch
 
 
 class SelectorPilot(PilotBase):
@@ -45,8 +47,10 @@ class SelectorPilot(PilotBase):
     extra_columns = ("next_behavior", "networks", "holding", "speed_limit", "compute_ms")
     uses_camera = True
 
-    def __init__(self, selector: BehaviorSelector, networks: BehaviorNetworks, strategy: Strategy):
+    def __init__(self, selector: BehaviorSelector, networks: BehaviorNetworks, strategy: Strategy,
+                 regime: RegimeCheck | None = None):
         self.selector = selector
+        self.regime = regime  # the run's effective regime and where it differs from the weights'
         self.networks = networks
         self.strategy = Strategy(strategy)
         self._frame: np.ndarray | None = None
@@ -139,30 +143,37 @@ def _follow_lane_speed(manifest: Mapping) -> float:
 def build_selector_pilot(config: RunConfig, run, log=print) -> tuple[SelectorPilot, PlantConfig, dict]:
     """The pilot, the plant settings it needs (its camera as the networks were trained with) and
     the effective settings for config.json."""
-    manifest = read_manifest(config.weights)
-    turn_distance, warning = resolve_turn_distance(config.turn_distance or None, float(manifest["turn_distance"]))
-    if warning:
-        log(f"warning  {warning}")
+    weights = config.weights_folder()
+    manifest = read_manifest(weights)
+    # The run's regime, its Turn Distance the weights' unless the run sets one; every way it differs
+    # from the regime the weights were trained in is a warning (the Turn Distance's too).
+    regime = config.effective_regime(weights_turn_distance=float(manifest["turn_distance"]))
+    mismatch = tuple(weights_mismatch(regime, manifest, f"{weights}/manifest.json"))
+    for line in mismatch:
+        log(f"regime   WARNING {line}")
     camera = CameraConfig(backend=config.camera_backend, texture_px_per_m=config.texture_px_per_m)
-    networks = BehaviorNetworks.load(config.weights, camera=camera_settings(camera))
+    networks = BehaviorNetworks.load(weights, camera=camera_settings(camera))
     # The Stop window: long enough to brake from Follow Lane's speed at the expert's planned braking
     # (the networks never drive Stop; its steering is Follow Lane's), so a car arriving at cruise
     # speed stops at the goal rather than past it. 0.5 m (the data's) would need 4 m/s^2 from 2 m/s.
-    cruise = _follow_lane_speed(manifest)
-    stop_decel = 1.5
+    # Every braking the selector plans with stays within what the regime's ECU gives.
+    cruise = max(_follow_lane_speed(manifest), regime.cruise_speed)
+    stop_decel = regime.planned_decel(ExpertConfig.decel)
     stop_distance = max(float(manifest.get("stop_distance", 0.5)), cruise ** 2 / (2 * stop_decel))
     selector_cfg = SelectorConfig(
-        config.strategy, turn_distance, stop_distance=stop_distance, stop_decel=stop_decel,
+        config.strategy, regime.turn_distance, stop_distance=stop_distance, stop_decel=stop_decel,
+        transition_speed=regime.turn_speed, comfort_decel=regime.planned_decel(SelectorConfig.comfort_decel),
         coefficient=config.interpolation,
         interpolation_distance=config.interpolation_distance
         if config.interpolation is CoefficientMode.INTERPOLATION_DISTANCE else None,
         blend_steering=config.blend_steering, interfaces=interfaces_from_networks_manifest(manifest))
     selector = BehaviorSelector.for_route(run.route, selector_cfg)
-    plant_cfg = plant_config_for(config, camera)
+    plant_cfg = plant_config_for(config, camera, grip=regime.grip)
     effective = {"selector": selector_cfg.to_dict(),
-                 "networks": {"weights": str(config.weights), "manifest_turn_distance": manifest["turn_distance"],
-                              "turn_distance_warning": warning or "",
+                 "networks": {"weights": weights, "manifest_turn_distance": manifest["turn_distance"],
+                              "regime": (manifest.get("regime") or {}).get("name"), "regime_mismatch": list(mismatch),
                               "data_hash": {k: v.get("data_hash") for k, v in manifest.get("networks", {}).items()
                                             if isinstance(v, dict)}}}
-    return SelectorPilot(selector, networks, config.strategy), plant_cfg, effective
+    check = RegimeCheck(regime, mismatch)
+    return SelectorPilot(selector, networks, config.strategy, check), plant_cfg, effective
 

@@ -4,9 +4,9 @@ The numbers and where they come from (section 3 of the paper):
 
 - ``turn_distance``: "The key variable here is the Turn Distance, which should match the distance
   used during training. For instance, if training began 5 meters before a turn, the Turn
-  Distance should also be set to 5 meters." It comes from the networks' manifest;
-  :func:`resolve_turn_distance` lets a run use another value (the Turn Distance mismatch
-  ablation) and says so in a warning.
+  Distance should also be set to 5 meters." It comes from the networks' manifest; a run may use
+  another value (the Turn Distance mismatch ablation), and the bench's regime check
+  (bench/drive/regime.py) warns about it with every other way the run differs from the training.
 - ``transition_speed`` 1.0 m/s: "Transition behavior reduces the vehicle's speed to 1 meter per
   second (about 3.6 km/h) to meet the requirements for turn behaviors".
 - ``transition_factor`` 3/8: "Transition Distance = 3 x speed of the vehicle / 8"; at 12 m/s
@@ -28,20 +28,18 @@ finite and inside its interval of ``SELECTOR_RANGES`` (``config_checks.py``).
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any, Iterable, Mapping
 
 from .behaviors import Behavior
-from .config_checks import ConfigError, check_numbers, finite_number, interval
+from .config_checks import ConfigError, check_numbers, interval
 from .interface import EntryInterface, default_interfaces
 
 __all__ = [
     "CoefficientMode",
     "SelectorConfig",
     "Strategy",
-    "resolve_turn_distance",
     "transition_distance",
 ]
 
@@ -101,7 +99,7 @@ SELECTOR_RANGES = {
 @dataclass(frozen=True)
 class SelectorConfig:
     strategy: Strategy
-    turn_distance: float  # m, from the networks' manifest (see resolve_turn_distance)
+    turn_distance: float  # m, from the networks' manifest (the training data's), unless an experiment sets another
     stop_distance: float = 0.5  # m before the destination where the Stop window begins
     transition_speed: float = 1.0  # m/s, the Transition behaviour's fixed speed
     transition_factor: float = 3.0 / 8.0  # s: Transition Distance = factor x vehicle speed
@@ -187,28 +185,3 @@ class SelectorConfig:
             out[f.name] = value
         return out
 
-
-def resolve_turn_distance(configured: float | None,
-                          manifest_value: float | None) -> tuple[float, str | None]:
-    """The Turn Distance a run uses, and a warning when it is not the networks' training value.
-
-    The manifest's value is the distance at which turn training data began; the paper: the
-    Turn Distance "should match the distance used during training". A configured value that
-    differs is allowed (the mismatch ablation) but warned about.
-    """
-    for name, value in (("configured turn distance", configured),
-                        ("manifest turn distance", manifest_value)):
-        if value is not None:
-            finite_number(name, value, SELECTOR_RANGES["turn_distance"])
-    if configured is None and manifest_value is None:
-        raise ConfigError("no Turn Distance: neither configured nor in the networks' manifest")
-    if configured is None:
-        return float(manifest_value), None  # type: ignore[arg-type]
-    if manifest_value is None:
-        return float(configured), (f"Turn Distance {configured:g} m is configured but the "
-                                   "networks' manifest has none to check it against")
-    if math.isclose(configured, manifest_value, rel_tol=1e-9, abs_tol=1e-6):
-        return float(manifest_value), None
-    return float(configured), (
-        f"Turn Distance {configured:g} m differs from the networks' training value "
-        f"{manifest_value:g} m: the turn networks will see inputs they were not trained on")

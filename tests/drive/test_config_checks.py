@@ -21,7 +21,9 @@ from bench.drive.loop import DriveConfig
 from bench.drive.run_folder import RunFolder
 from bench.drive.expert import ExpertConfig
 from bench.nodes.faults import FaultConfig
-from bench.plant.simulator import DomainRandomisation
+from bench.plant.simulator import DomainRandomisation, PlantConfig
+from bench.drive.regime import load_regime
+from bench.ecu.low_level import ActuatorLimits
 from bench.drive.record import NoiseConfig, RecordConfig
 from nets.train import TrainConfig
 from selector.config_checks import ConfigError, finite_number, interval
@@ -30,7 +32,8 @@ from selector.selector_config import SelectorConfig
 REPO = Path(__file__).resolve().parents[2]
 
 CONFIGS = [RunConfig(), FaultConfig(), SelectorConfig("basic", 0.6), ExpertConfig(), DriveConfig(),
-           DomainRandomisation(), CameraConfig(), Lighting(), RecordConfig(), NoiseConfig(), TrainConfig()]
+           DomainRandomisation(), CameraConfig(), Lighting(), RecordConfig(), NoiseConfig(), TrainConfig(),
+           load_regime("robust"), load_regime("robust").entry["turn_left"], ActuatorLimits(), PlantConfig(grip=0.6)]
 FLOAT_FIELDS = [(c, f.name) for c in CONFIGS for f in dataclasses.fields(c) if "float" in str(f.type)]
 BAD = st.one_of(st.sampled_from([math.nan, math.inf, -math.inf]), st.floats(min_value=1e6, allow_infinity=True),
                 st.floats(max_value=-1e6, allow_infinity=True))

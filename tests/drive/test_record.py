@@ -1,8 +1,14 @@
 """The data recorder (`bench.drive.record`): hold-out rule, interruption, determinism, frames only
-inside the behaviour window, clean labels under noisy driving."""
+inside the behaviour window, clean labels under noisy driving, recording in a regime (its entry
+states, followable or set-point labels; set-point labels are the recorder's of before regimes, bit
+for bit), and `make data` / `make train` with REGIME."""
 
 from __future__ import annotations
 
+import hashlib
+import json
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -10,7 +16,8 @@ import numpy as np
 import pytest
 
 from bench.drive import record as rec
-from bench.drive.expert import ExpertDriver
+from bench.drive.expert import ExpertDriver, followable_speed
+from bench.drive.regime import PRESETS_FILE, SpeedLabel, load_regime
 from nets.dataset import INPUT_W, dataset_hash, load_dataset, load_datasets
 from selector.behaviors import Behavior
 
@@ -91,6 +98,8 @@ def test_labels_are_clean_while_the_executed_commands_were_noisy(noisy_recording
     out, _ = noisy_recording
     source = _sources(out)
     max_steer = NOISY.expert.max_steer
+    tau = NOISY.regime.label_horizon_s
+    assert NOISY.regime.speed_label is SpeedLabel.FOLLOWABLE  # the default regime's, robust
     for name, ds in load_datasets(out).items():
         behavior = Behavior(ds.meta["behavior_value"])
         ex = ds.extras
@@ -102,9 +111,12 @@ def test_labels_are_clean_while_the_executed_commands_were_noisy(noisy_recording
             for j in np.nonzero(ds.episode == i)[0]:
                 x, y, yaw = ex["x"][j], ex["y"][j], ex["yaw"][j]
                 s, v, t = float(ds.s[j]), float(ds.speed[j]), float(ds.t[j])
-                # the label: the expert's command recomputed for the recorded state
+                # the label: the expert's command recomputed for the recorded state, its speed the
+                # set-point clipped to what the car can follow from v within tau
                 steer = expert.steering(x, y, yaw, s, v)
-                target = NOISY.expert.cruise_speed if behavior is Behavior.FOLLOW_LANE else expert.target_speed(s, v)
+                setpoint = NOISY.expert.cruise_speed if behavior is Behavior.FOLLOW_LANE else expert.target_speed(s, v)
+                target = min(max(setpoint, v - NOISY.expert.decel * tau), v + NOISY.expert.accel * tau)
+                assert target == followable_speed(setpoint, v, NOISY.expert, tau)
                 assert ds.steering[j] == pytest.approx(steer, abs=1e-4), (name, i, j)
                 assert ds.target_speed[j] == pytest.approx(target, abs=1e-4), (name, i, j)
                 if round(t * 20) % 2 == 0:  # a frame at a pilot cycle: executed = label + the noise then
@@ -157,3 +169,109 @@ def test_cli_help_explains():
         rec.main(["--help"])
     assert exc.value.code == 0
     assert rec.main(["--behaviors", "stop", "--no-progress"]) == 2
+
+
+def test_a_paper_regime_recording_starts_aligned_at_turn_speed_without_noise():
+    cfg = rec.RecordConfig(seed=5, regime=load_regime("paper"),
+                           noise=replace(rec.NoiseConfig(), steer_probability=1.0, speed_probability=1.0))
+    assert (cfg.expert.cruise_speed, cfg.expert.turn_speed, cfg.expert.cross_speed) == (2.3, 1.0, 1.5)
+    specs = []
+    for index in range(6):
+        source = rec.build_source(cfg, index)
+        if source is not None:
+            specs += rec.plan_episodes(cfg, source, ExpertDriver(source.route, cfg.expert).windows, rec.BEHAVIORS)
+    by = {b: [s for s in specs if s.behavior == b] for b in rec.BEHAVIORS}
+    assert all(by.values()), {b: len(v) for b, v in by.items()}
+    for b in ("turn_left", "turn_right", "cross_crossing"):
+        lo, hi = (0.95, 1.05) if b != "cross_crossing" else (1.45, 1.55)
+        assert all(lo <= s.start_speed <= hi and s.start_offset == 0 and s.start_heading == 0 for s in by[b])
+        assert not any(s.steer_pulses or s.speed_pulses for s in by[b])
+    lane = by["follow_lane"]  # Follow Lane as before: spread and noise (every episode here: probability 1)
+    assert max(s.start_speed for s in lane) <= 2.5 and all(s.steer_pulses and s.speed_pulses for s in lane)
+    assert max(abs(s.start_offset) for s in lane) > 0.01
+
+
+# The recording of `python -m bench record --frames-per-behavior 50` (seed 0) made with the recorder
+# of before regimes (main at c11d5d7): the sha256 of each episode file, and of each behaviour's
+# episode entries in meta.json (start states, noise, ends).
+BEFORE_REGIMES = {
+    "follow_lane": (["a05e12a89ab7264c5053cdda1ce9cf7bbfe7e7e6219f7f075c7ae8d4d919e7a4",
+                     "17ac08ce575e4f3606b72b4b1b00bc8bc3cd470a3d7a7797824b288f8c2a14cd",
+                     "1491a3bc9807b6faf9e913c515151a44bf722bcca7012bc77d2b2a244fc8db5e"],
+                    "285dbb00dca571a4be5a7330762b4d75d3499764c375ce041652280e04691bfa"),
+    "turn_left": (["339748c3315426c3ba4a86bc757923f115f15367bfb8192a140a7e4fc547fe38",
+                   "3c5174cf7d41e5d89272fd9608dfb4472b00bb73b6fc6f7d12442669dc670d6b"],
+                  "6000d028309676025d510c2783a6548ad432bda0ba9798b10c44656e460ab8a1"),
+    "turn_right": (["d39bc103c53fedb95c43294379d0312169323257d74e634b8de8743026d56efb",
+                    "3e6cc3d662282d33cb5de16754986fe27b521af33947ac34f245de55372fd8e8",
+                    "d14ba077c26b290017b57941b5cea29f1a41e98a23ce471adf8c956a08ae46c4"],
+                   "52d89b3a019cc142ee0c231be1bdc388bbb09a0505a38c9bd52e90425bf79f1d"),
+    "cross_crossing": (["6d13541ace6fc4d2c01be4bf94b30c2ab48f2bfa08a53654b32c022c5e0780cf",
+                        "0c4db85294dfb1d29832400da9339828ba0b26274f9111e55b7f9b4c6f698872",
+                        "f3026191664d04872fb22098387514c0011747dba612fb57eab1c579902ed6a1",
+                        "687af723c59ee1fdea9b8248d5ae09ae468c23a074f52b3ab1a772be2339d7ed"],
+                       "8abc94b2c1c9946fb2fe04836e8b005d7944f6d2a0fbcb0cac95b4e20c9dc007"),
+}
+
+
+def _robust_with(tmp_path, name: str, **changes) -> Path:
+    text = PRESETS_FILE.read_text().split("\npaper:")[0]
+    text = text[text.index("robust:"):].replace("robust:", f"{name}:", 1)
+    for old, new in changes.items():
+        assert old in text
+        text = text.replace(old, new, 1)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.slow
+def test_a_setpoint_regime_records_what_the_recorder_did_before_regimes(tmp_path):
+    regime = _robust_with(tmp_path, "robust_setpoint", **{"speed_label: followable": "speed_label: setpoint"})
+    proc = subprocess.run([sys.executable, "-m", "bench", "record", "--regime", str(regime), "--out",
+                           str(tmp_path / "data"), "--frames-per-behavior", "50", "--workers", "2", "--no-progress"],
+                          cwd=Path(__file__).resolve().parents[2], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for behavior, (files, episodes) in BEFORE_REGIMES.items():
+        folder = tmp_path / "data" / behavior
+        meta = json.loads((folder / "meta.json").read_text())
+        assert [e["file"] for e in meta["episodes"]] == [f"ep_{i:05d}.npz" for i in range(len(files))]
+        assert [hashlib.sha256((folder / e["file"]).read_bytes()).hexdigest() for e in meta["episodes"]] == files
+        assert hashlib.sha256(json.dumps(meta["episodes"], sort_keys=True).encode()).hexdigest() == episodes
+        assert meta["regime"]["name"] == "robust_setpoint" and meta["labels"]["speed_label"] == "setpoint"
+
+
+@pytest.mark.slow
+def test_make_data_and_make_train_follow_regime(tmp_path):
+    """`make data REGIME=paper` records the paper regime into build/data/paper, `make train
+    REGIME=paper` trains from there into nets/weights/paper, with the regime in the manifest (here
+    tiny, into tmp_path: DATA and WEIGHTS given, the venv's stamp stood in for by a fresh file)."""
+    repo = Path(__file__).resolve().parents[2]
+    stamp = tmp_path / "stamp"
+    stamp.write_text("")
+    make = ["make", "--no-print-directory", "-C", str(repo), f"PY={sys.executable}", f"STAMP={stamp}", "REGIME=paper"]
+    dry = subprocess.run([*make, "-n", "data", "train"], capture_output=True, text=True, timeout=60)
+    assert dry.returncode == 0, dry.stderr
+    assert "-m bench record --regime paper --out build/data/paper" in dry.stdout, dry.stdout
+    assert "-m nets.train --data build/data/paper --out nets/weights/paper" in dry.stdout, dry.stdout
+    data, weights = tmp_path / "data", tmp_path / "weights"
+    for target, extra in (("data", "RECORD_ARGS=--frames-per-behavior 40 --workers 2 --no-progress"),
+                          ("train", "TRAIN_ARGS=--epochs 1 --quiet")):
+        proc = subprocess.run([*make, target, f"DATA={data}", f"WEIGHTS={weights}", extra], capture_output=True,
+                              text=True, timeout=600)
+        assert proc.returncode == 0, (target, proc.stdout[-2000:], proc.stderr[-2000:])
+    paper = load_regime("paper").to_dict()
+    for behavior in rec.BEHAVIORS:
+        assert json.loads((data / behavior / "meta.json").read_text())["regime"] == paper
+    manifest = json.loads((weights / "manifest.json").read_text())
+    assert manifest["regime"] == paper and manifest["training"]["max_epochs"] == 1
+
+
+def test_the_cli_names_a_bad_regime(tmp_path):
+    assert rec.main(["--regime", "fastest", "--no-progress"]) == 2
+    bad = _robust_with(tmp_path, "bad", **{"grip: 0.6": "grip: 7"})
+    proc = subprocess.run([sys.executable, "-m", "bench", "record", "--regime", str(bad), "--no-progress"],
+                          capture_output=True, text=True, timeout=120)
+    lines = [line for line in proc.stderr.splitlines() if line.strip() and not line.startswith("pybullet build")]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f"error: --regime: {bad}:") and "bad.grip must be a finite number in (0, 2]" in lines[0]

@@ -174,3 +174,20 @@ def test_a_run_has_an_effective_regime_from_its_preset_and_knobs(tmp_path):
     bad = _file(tmp_path, _one_regime(**{"grip: 0.6": "grip: 0"}))
     with pytest.raises(ConfigError, match=rf"^{bad}:\d+: mine.grip must be"):
         build_config(None, regime=str(bad))
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--regime", "fastest"], "error: command line: --regime: unknown regime 'fastest' (presets: robust, paper"),
+    (["--ecu-max-decel", "nan"], "error: command line: --ecu-max-decel must be a finite number in [0, 20] m/s^2"),
+    (["--grip", "-1"], "error: command line: --grip must be a finite number in [0, 2], got -1.0"),
+])
+def test_bad_regime_flags_of_a_run_are_one_line_and_exit_2(tmp_path, args, says):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    proc = subprocess.run([sys.executable, "-m", "bench", "run", "--out", str(tmp_path), *args],
+                          cwd=Path(__file__).resolve().parents[2], capture_output=True, text=True, timeout=120)
+    lines = [line for line in proc.stderr.splitlines() if line.strip() and not line.startswith("pybullet build")]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
+    assert lines[0].startswith(says), lines

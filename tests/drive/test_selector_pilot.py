@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ import pytest
 
 from bench.drive.config import RunConfig, Strategy
 from bench.drive.metrics import read_time_series
+from bench.drive.regime import PRESETS_FILE as REGIMES, load_regime
 from bench.drive.run import drive_configured, prepare
 from bench.drive.selector_pilot import SelectorPilot, build_selector_pilot
 from can_dbc.codec import Codec
@@ -99,10 +101,82 @@ def test_turn_distance_mismatch_is_warned_and_recorded(tmp_path):
     trained = float(manifest["turn_distance"])
     config = RunConfig(layout="paper", out=str(tmp_path), strategy="basic", turn_distance=trained * 2)
     lines = []
-    _, _, effective = build_selector_pilot(config, prepare(config), log=lines.append)
-    assert any("warning" in line and str(trained) in line for line in lines), lines
+    pilot, _, effective = build_selector_pilot(config, prepare(config), log=lines.append)
+    said = f"turn_distance: run {trained * 2:g} m, weights trained with {trained:g} m"
+    assert f"regime   WARNING {said}" in lines, lines
     assert math.isclose(effective["selector"]["turn_distance"], trained * 2)
-    assert effective["networks"]["turn_distance_warning"]
+    assert said in effective["networks"]["regime_mismatch"] and said in pilot.regime.mismatch
+
+
+def _weights_of_regime(tmp_path, regime: dict | None) -> Path:
+    """The shipped networks with a manifest that says they were trained in `regime`."""
+    folder = tmp_path / "weights"
+    shutil.copytree(WEIGHTS, folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["regime"] = regime
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    return folder
+
+
+def test_a_run_warns_where_its_regime_differs_from_the_weights(tmp_path):
+    paper = load_regime("paper").to_dict()
+    weights = _weights_of_regime(tmp_path, paper)
+    config = RunConfig(layout="paper", out=str(tmp_path / "run"), strategy="basic", weights=str(weights))
+    run = prepare(config)
+    lines = []
+    pilot, _, effective = build_selector_pilot(config, run, log=lines.append)
+    expected = load_regime("robust").differences(load_regime("paper"))
+    assert [line for line in lines if line.startswith("regime   WARNING ")] == [
+        f"regime   WARNING {d}" for d in expected]
+    assert list(pilot.regime.mismatch) == expected == effective["networks"]["regime_mismatch"]
+    assert effective["networks"]["regime"] == "paper"
+    lines.clear()
+    matching = RunConfig(layout="paper", out=str(tmp_path / "run"), strategy="basic", weights=str(weights),
+                         regime="paper")
+    pilot, _, effective = build_selector_pilot(matching, run, log=lines.append)
+    assert not [line for line in lines if "WARNING" in line] and pilot.regime.mismatch == ()
+    assert effective["networks"]["regime_mismatch"] == []
+
+
+def test_the_selector_plans_with_the_regime_and_within_its_ecu(tmp_path):
+    config = RunConfig(layout="paper", out=str(tmp_path), strategy="interface")
+    run = prepare(config)
+    _, plant, effective = build_selector_pilot(config, run, log=lambda line: None)
+    today = effective["selector"]
+    assert (today["transition_speed"], today["stop_decel"], today["comfort_decel"]) == (1.0, 1.5, 1.0)
+    assert today["stop_distance"] == pytest.approx(2.0 ** 2 / (2 * 1.5)) and plant.grip == 0.6
+    soft = RunConfig(layout="paper", out=str(tmp_path), strategy="interface", ecu_max_decel=1.2, grip=0.45)
+    pilot, plant, effective = build_selector_pilot(soft, run, log=lambda line: None)
+    cfg = effective["selector"]
+    assert cfg["stop_decel"] == pytest.approx(0.6) and cfg["comfort_decel"] == pytest.approx(0.6)
+    assert cfg["stop_distance"] == pytest.approx(2.0 ** 2 / (2 * 0.6))  # the Stop window follows the ECU's braking
+    assert pilot.stop_decel == pytest.approx(0.6) and plant.grip == 0.45
+    assert "ecu_max_decel: run 1.2 m/s^2, weights trained with 3 m/s^2" not in pilot.regime.mismatch  # no regime
+    regime_file = tmp_path / "slow_turns.yaml"
+    regime_file.write_text(REGIMES.read_text().split("\npaper:")[0].replace("turn_speed: 1.0", "turn_speed: 0.8"))
+    slow = RunConfig(layout="paper", out=str(tmp_path), strategy="transition", regime=str(regime_file))
+    _, _, effective = build_selector_pilot(slow, run, log=lambda line: None)
+    assert effective["selector"]["transition_speed"] == 0.8
+
+
+@pytest.mark.slow
+def test_the_mismatch_warning_from_the_command_line_and_in_the_run_folder(tmp_path):
+    weights = _weights_of_regime(tmp_path, load_regime("paper").to_dict())
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "bench", "run", "--out", str(out), "--strategy", "basic",
+                           "--ecu", "inprocess", "--weights", str(weights), "--time-limit", "1",
+                           "--ecu-max-decel", "2.5"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    expected = load_regime("robust").with_overrides(ecu_max_decel=2.5).differences(load_regime("paper"))
+    assert expected[0] == "cruise_speed: run 2 m/s, weights trained with 2.3 m/s"
+    assert "ecu_max_decel: run 2.5 m/s^2, weights trained with 3 m/s^2" in expected
+    warned = [line.strip() for line in proc.stdout.splitlines() if "WARNING" in line]
+    assert warned == [f"regime   WARNING {d}" for d in expected], proc.stdout
+    summary = json.loads((out / "basic" / "summary.json").read_text())
+    assert summary["regime"] == "robust" and summary["regime_mismatch"] == expected
+    config = json.loads((out / "basic" / "config.json").read_text())
+    assert config["regime"] == load_regime("robust").with_overrides(ecu_max_decel=2.5).to_dict()
+    assert config["run"]["regime"] == "robust" and config["run"]["ecu_max_decel"] == 2.5
 
 
 def test_cli_names_a_missing_weights_folder(tmp_path):

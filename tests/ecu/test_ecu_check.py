@@ -174,3 +174,48 @@ def test_received_frames_are_timed_by_their_arrival_not_by_when_the_checker_read
     assert session._arrival(no_stamp) == pytest.approx(session.now(), abs=0.02)
     implausible = can.Message(arbitration_id=0x120, data=bytes(8), timestamp=12345.0)  # another clock
     assert session._arrival(implausible) == pytest.approx(session.now(), abs=0.02)
+
+
+def _r9(report: dict) -> dict:
+    return next(r for r in report["requirements"] if r["id"] == "R9")
+
+
+def test_declared_limits_are_what_r9_judges_and_what_a_spawned_emulator_applies(capsys):
+    """--max-accel/--max-decel/--max-steer-rate: the limits the ECU declares (a real ECU's, as a
+    run's regime gives them). Our emulator spawned with lower ones passes R9 judged against them
+    (so it applies them), and one at its defaults fails R9 against the lower declaration (it brakes
+    harder than declared)."""
+    from bench.bus.child import ChildProcess
+    from bench.bus.selection import new_run_id, resolve_bus_config
+    from bench.ecu.emulator import READY_PREFIX
+
+    low = ("--max-accel", "1.0", "--max-decel", "1.2", "--max-steer-rate", "3")
+    code, report = _main_json(capsys, "--spawn-emulator", *low)
+    assert code == 0 and report["passed"], json.dumps(_r9(report), indent=1)[:3000]
+    measured = _r9(report)["details"]
+    assert measured["limits"] | {"max_speed": 0, "max_steer": 0} == {
+        "max_accel": 1.0, "max_decel": 1.2, "max_steer_rate": 3.0, "max_speed": 0, "max_steer": 0}
+    assert (measured["accel"], measured["decel"], measured["steer_rate"]) == pytest.approx((1.0, 1.2, 3.0), abs=0.01)
+    bus = resolve_bus_config(run_id=new_run_id())
+    with ChildProcess("actuator emulator", "bench.ecu.emulator", [*bus.to_cli_args(), "--ignore-sigint"],
+                      READY_PREFIX):
+        code, report = _main_json(capsys, *bus.to_cli_args(), "--max-decel", "1.2")
+    failed = [r["id"] for r in report["requirements"] if not r["passed"]]
+    assert code == 1 and failed == ["R9"], json.dumps(_r9(report), indent=1)[:3000]
+
+
+@pytest.mark.parametrize("tool, flag, value, says", [
+    ("emulator", "--max-decel", "nan", "--max-decel must be a finite number in (0, 20] m/s^2, got nan"),
+    ("emulator", "--max-accel", "0", "--max-accel must be a finite number in (0, 20] m/s^2, got 0.0"),
+    ("emulator", "--max-steer-rate", "1e9", "--max-steer-rate must be a finite number in (0, 100] rad/s"),
+    ("ecu-check", "--max-decel", "-1", "--max-decel must be a finite number in (0, 20] m/s^2, got -1.0"),
+])
+def test_a_bad_limit_is_one_line_and_exit_2(tool, flag, value, says):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "bench", tool, flag, value], capture_output=True, text=True,
+                          timeout=60)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
+    assert says in lines[0], lines

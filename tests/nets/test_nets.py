@@ -7,13 +7,14 @@ import json
 import pickle
 import re
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from nets.dataset import INPUT_H, INPUT_W, DatasetWriter, load_dataset
+from nets.dataset import INPUT_H, INPUT_W, DatasetError, DatasetWriter, load_dataset
 from nets.inference import DEFAULT_WEIGHTS, BehaviorNetworks
 from nets.model import NETWORK_BEHAVIORS, BehaviorNet, ConvSpec, NetConfig, expected_tensor_shapes, network_behavior
 from nets.stacked import GroupedStackedNets, StackedNets
@@ -146,6 +147,34 @@ def test_manifest_has_the_fields(trained):
             assert ei["window"][key]["p5"] <= ei["window"][key]["p95"]
         assert ei["episodes"] == 6
     assert "/tmp" not in (out / MANIFEST_NAME).read_text()
+
+
+def test_the_manifest_carries_the_datasets_regime_and_they_must_agree(tmp_path):
+    """The regime the data was recorded in (meta.json `regime`, a plain mapping: nets/ copies it, it
+    does not know the bench's regimes) goes into the manifest; datasets of different regimes are
+    one error naming the folder and the keys that differ."""
+    regime = {"name": "paper", "cruise_speed": 2.3, "grip": 0.6}
+    data = make_dataset(tmp_path / "data", behaviors=("turn_left", "cross_crossing"), routes=2, episodes=1,
+                        frames=8, meta={**DATA_META, "regime": regime})
+    tiny = replace(FAST, max_epochs=1)
+    manifest = train_all(data, tmp_path / "w", train_cfg=tiny, behaviors=("turn_left", "cross_crossing"),
+                         progress=False, log=None)
+    assert manifest["regime"] == regime == read_manifest(tmp_path / "w")["regime"]
+    make_dataset(data, behaviors=("cross_crossing",), routes=2, episodes=1, frames=8,
+                 meta={**DATA_META, "regime": {**regime, "cruise_speed": 2.0}})
+    with pytest.raises(DatasetError, match=r"cross_crossing: recorded in regime 'paper', .*turn_left in 'paper' "
+                                           r"\(differ in: cruise_speed\); the behaviours of one set of weights "
+                                           r"share one regime"):
+        train_all(data, tmp_path / "w2", train_cfg=tiny, behaviors=("turn_left", "cross_crossing"), progress=False,
+                  log=None)
+    make_dataset(data, behaviors=("cross_crossing",), routes=2, episodes=1, frames=8)  # before regimes: none
+    with pytest.raises(DatasetError, match=r"recorded in regime none, .* in 'paper'"):
+        train_all(data, tmp_path / "w3", train_cfg=tiny, behaviors=("turn_left", "cross_crossing"), progress=False,
+                  log=None)
+    with pytest.raises(DatasetError, match="turn distance or regime; retrain all of them"):
+        train_all(data, tmp_path / "w", train_cfg=tiny, behaviors=("cross_crossing",), progress=False, log=None)
+    assert "regime" in read_manifest(tmp_path / "w") and train_all(  # data of before regimes: no regime
+        data, tmp_path / "w4", train_cfg=tiny, behaviors=("cross_crossing",), progress=False, log=None)["regime"] is None
 
 
 def test_entry_interface_reads_the_first_frames(tmp_path):

@@ -214,6 +214,26 @@ def test_cruise_speed_holds_the_large_curve(plant):
     assert r == pytest.approx(1.40, abs=0.01) and lat < 0.03
 
 
+def test_the_grip_of_a_regime_is_the_tyres_friction():
+    """PlantConfig.grip (the regime's) sets the tyres' friction: the car's own value changes nothing
+    (bit for bit), less grip slides out of a circle the car's grip holds at the same speed and
+    steering; a grip outside (0, 2] is refused."""
+    with Plant(LOOP, PlantConfig()) as own, Plant(LOOP, PlantConfig(grip=CAR.tyre_friction)) as same:
+        commands = [(1.5, CAR.steer_for_radius(0.6))] * 150
+        a = drive(own, commands, start=(1.0, 1.5, 0.0), speed=1.5)
+        assert np.array_equal(a, drive(same, commands, start=(1.0, 1.5, 0.0), speed=1.5))
+    held_r, held_lat, _ = steady_circle(Plant(LOOP, PlantConfig()), 1.5, 0.6)
+    with Plant(LOOP, PlantConfig(grip=0.3)) as icy:
+        r, lat, _ = steady_circle(icy, 1.5, 0.6)
+    # 1.5 m/s on 0.6 m needs 3.75 m/s^2: within 0.6 g, beyond 0.3 g (2.9 m/s^2): the driven rear
+    # axle slides out (measured 0.44 m/s sideways) and the car leaves the kinematic circle
+    assert held_r == pytest.approx(0.6, abs=0.01) and held_lat < 0.03
+    assert lat > 0.15 and abs(r - 0.6) > 0.05, (r, lat)
+    for bad in (0.0, 3.0, float("nan")):
+        with pytest.raises(ValueError, match="grip must be a finite number in"):
+            PlantConfig(grip=bad)
+
+
 def thrown_into_right_turn(pl: Plant, v: float) -> tuple[float, float, float]:
     """Up the loop's west straight in the northbound lane at v, then the sharp right turn with the
     kinematic steering of its lane (steering from just before the curve until heading east).

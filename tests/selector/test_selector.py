@@ -15,8 +15,7 @@ from selector.interface import (EntryInterface, VehicleState, default_interfaces
                                 interfaces_from_manifest, interfaces_from_networks_manifest)
 from selector.route import DrivingInstruction, InstructionKind as K
 from selector.config_checks import ConfigError
-from selector.selector_config import (SelectorConfig, Strategy, resolve_turn_distance,
-                                      transition_distance)
+from selector.selector_config import SelectorConfig, Strategy, transition_distance
 from selector.stages import build_stages, interpolation_coefficient
 
 FL, TL, TR, CC, TRN, STOP = (B.FOLLOW_LANE, B.TURN_LEFT, B.TURN_RIGHT, B.CROSS_CROSSING,
@@ -553,19 +552,6 @@ def test_config_defaults_and_round_trip():
         SelectorConfig.from_dict({"strategy": "basic"})
     custom = SelectorConfig("interface", 0.6, interfaces={TL: EntryInterface(0.0, 0.9)})
     assert custom.interfaces[TL].speed_max == 0.9 and custom.interfaces[TR] == default_interfaces()[TR]
-
-
-def test_resolve_turn_distance():
-    assert resolve_turn_distance(None, 0.6) == (0.6, None)
-    assert resolve_turn_distance(0.6, 0.6) == (0.6, None)
-    value, warning = resolve_turn_distance(0.8, 0.6)
-    assert value == 0.8 and "0.8" in warning and "0.6" in warning
-    value, warning = resolve_turn_distance(0.7, None)
-    assert value == 0.7 and "manifest" in warning
-    with pytest.raises(ConfigError):
-        resolve_turn_distance(None, None)
-    with pytest.raises(ConfigError):
-        resolve_turn_distance(-0.5, 0.6)
 
 
 # -- entry interfaces --------------------------------------------------------------------------

@@ -382,7 +382,8 @@ def _regime_of(datasets: Mapping[Behavior, BehaviorDataset]) -> dict[str, Any] |
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m nets.train", description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="build/data/robust", help="dataset root with one folder per behaviour (default %(default)s)")
+    ap.add_argument("--data", default="build/data/robust",
+                    help="dataset root with one folder per behaviour (default %(default)s)")
     ap.add_argument("--out", default="nets/weights/robust", help="weights folder (default %(default)s)")
     ap.add_argument("--behaviors", nargs="+", metavar="B", choices=list(NETWORK_BEHAVIORS.values()),
                     help="behaviours to train (default: all four)")

@@ -211,7 +211,8 @@ def load_weights(path: str | Path, expected_config: NetConfig | None = None,
 def read_manifest(weights_dir: str | Path) -> dict[str, Any]:
     path = Path(weights_dir) / MANIFEST_NAME
     if not path.is_file():
-        raise WeightsError(f"{path}: manifest missing (train with `make train`, or check the weights folder)")
+        raise WeightsError(f"{path}: manifest missing (train with `make data train REGIME=<name>` for "
+                           "nets/weights/<name>, or check the weights folder)")
     try:
         manifest = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:

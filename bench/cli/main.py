@@ -31,8 +31,8 @@ from bench.arguments import OneLineErrorParser
 RUN_FLAGS = ("layout", "route", "texture_px_per_m", "turn_max_radius", "time_limit", "seed", "gui", "ecu",
              "interface", "channel", "run_id", "capture_formats", "clock", "fault_drop_pct", "fault_corrupt_pct",
              "fault_duplicate_pct", "fault_delay_pct", "fault_delay_cycles", "fault_seed", "pilot", "weights",
-             "regime", "ecu_max_decel", "ecu_max_accel", "grip", "turn_distance", "blend_steering", "interpolation", "interpolation_distance", "camera_backend", "video",
-             "route_requests", "on_capture_loss")
+             "regime", "ecu_max_decel", "ecu_max_accel", "grip", "turn_distance", "blend_steering", "interpolation",
+             "interpolation_distance", "camera_backend", "video", "route_requests", "on_capture_loss")
 
 # Commands with their own command line: name -> (module with main(argv, prog), help in `python -m bench --help`)
 DELEGATED = {

@@ -163,16 +163,16 @@ class RunConfig:
 
     def weights_folder(self) -> str:
         """`weights`, or the regime's shipped weights: nets/weights/<regime name> of the working
-        directory (a checkout; shown as that short path), else of the installed package."""
+        directory (a checkout; shown as that short path), else of the installed package, else
+        that short path (to name in the error: no weights for this regime yet)."""
         if self.weights:
             return self.weights
         name = load_regime(self.regime).name
         here = f"{WEIGHTS_ROOT}/{name}"
-        if Path(here).is_dir():
-            return here
         import nets  # its package folder (nets/__init__ imports nothing heavy)
 
-        return str(Path(nets.__file__).resolve().parent / "weights" / name)
+        installed = Path(nets.__file__).resolve().parent / "weights" / name
+        return str(installed) if not Path(here).is_dir() and installed.is_dir() else here
 
     def faults(self) -> FaultConfig:
         return FaultConfig(drop_pct=self.fault_drop_pct, corrupt_pct=self.fault_corrupt_pct,

@@ -33,7 +33,8 @@ meta.json records it as `regime`):
 - Episodes are short: the car is spawned on the route a little before the window (turns,
   crossings; holding its start speed until the window) or inside it (Follow Lane), driven
   through the plant (PyBullet, 100 Hz, the regime's grip), the ECU logic in process (the DBC's
-  frames, no bus; the regime's limits) and the pilot at 50 Hz, and ended at the window's end, after a lane departure beyond
+  frames, no bus; the regime's limits) and the pilot at 50 Hz, and ended at the window's end,
+  after a lane departure beyond
   `max_lateral_offset`, or at the time limit.
 
 Sources: random layouts (`track_tiles.generator.random_layout`) with a random route each (the

@@ -51,7 +51,7 @@ ENTRY_RANGES = {"speed": f"[0, {ActuatorLimits().max_speed:g}] m/s", "heading_de
 class SpeedLabel(enum.StrEnum):
     """What a network's speed label (and the expert's executed speed command) is."""
 
-    FOLLOWABLE = "followable"  # the target clipped to what the car can follow: clip(target, v - decel tau, v + accel tau)
+    FOLLOWABLE = "followable"  # what the car can follow: clip(target, v - decel tau, v + accel tau)
     SETPOINT = "setpoint"  # the expert's target as it is (a step the ECU's rate limit cannot follow)
 
 

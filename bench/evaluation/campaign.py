@@ -278,7 +278,8 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
     p.add_argument("--ecu", choices=(EcuKind.EMULATOR.value, EcuKind.INPROCESS.value), default=EcuKind.EMULATOR.value,
                    help="emulator (default): each run on its own bus with its own emulator process")
     p.add_argument("--time-limit", type=float, default=90.0, help="simulated seconds per run (default 90)")
-    p.add_argument("--weights", default="", help="networks' weights folder (default: the run's regime's, nets/weights/robust)")
+    p.add_argument("--weights", default="",
+                   help="networks' weights folder (default: the run's regime's, nets/weights/robust)")
     return p
 
 

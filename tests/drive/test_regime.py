@@ -83,7 +83,8 @@ def _line_of(text: str, needle: str) -> int:
 
 
 @pytest.mark.parametrize("old, new, says", [
-    ("ecu_max_decel: 3.0", "ecu_max_decel: .nan", "mine.ecu_max_decel must be a finite number in (0, 20] m/s^2, got nan"),
+    ("ecu_max_decel: 3.0", "ecu_max_decel: .nan",
+     "mine.ecu_max_decel must be a finite number in (0, 20] m/s^2, got nan"),
     ("grip: 0.6", "grip: -0.1", "mine.grip must be a finite number in (0, 2], got -0.1"),
     ("cruise_speed: 2.0", "cruise_speed: fast", "mine.cruise_speed must be a finite number in (0, 3] m/s, got 'fast'"),
     ("label_horizon_s: 0.2", "label_horizon_z: 0.2", "unknown key `mine.label_horizon_z`"),

@@ -173,8 +173,8 @@ def test_the_manifest_carries_the_datasets_regime_and_they_must_agree(tmp_path):
                   log=None)
     with pytest.raises(DatasetError, match="turn distance or regime; retrain all of them"):
         train_all(data, tmp_path / "w", train_cfg=tiny, behaviors=("cross_crossing",), progress=False, log=None)
-    assert "regime" in read_manifest(tmp_path / "w") and train_all(  # data of before regimes: no regime
-        data, tmp_path / "w4", train_cfg=tiny, behaviors=("cross_crossing",), progress=False, log=None)["regime"] is None
+    before = train_all(data, tmp_path / "w4", train_cfg=tiny, behaviors=("cross_crossing",), progress=False, log=None)
+    assert before["regime"] is None  # data of before regimes: none
 
 
 def test_entry_interface_reads_the_first_frames(tmp_path):

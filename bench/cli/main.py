@@ -11,6 +11,7 @@ import argparse
 import importlib
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from selector.config_checks import ConfigError
@@ -89,13 +90,15 @@ def _bus_flags(args: argparse.Namespace) -> dict:
 
 
 def _result_line(summary, wall: float) -> str:
-    verdict = "SUCCESS" if summary.success else "FAILED"
+    verdict = {"clean": "CLEAN", "success": f"SUCCESS (lane departures: {summary.lane_departures})"}.get(
+        summary.result, "FAILED")
     when = (f"in {summary.time_to_destination:.2f} s" if summary.time_to_destination is not None
             else f"after {summary.duration:.2f} s")
+    after = "n/a" if summary.mse_after_launch is None else f"{summary.mse_after_launch:.4f}"
     return (f"{verdict}: {summary.reason} {when} (simulated; {wall:.1f} s wall, "
             f"{summary.duration / wall if wall else 0:.0f}x real time); lateral RMS "
             f"{summary.rms_lateral_offset * 100:.1f} cm, max {summary.max_lateral_offset * 100:.1f} cm; "
-            f"mean squared speed error {summary.mean_squared_speed_error:.4f} (m/s)^2")
+            f"mean squared speed error {summary.mean_squared_speed_error:.4f} (m/s)^2, after the launch {after}")
 
 
 def _capture_line(capture: dict | None) -> str | None:
@@ -107,7 +110,7 @@ def _capture_line(capture: dict | None) -> str | None:
     return f"capture  {when}{capture.get('detail', '')}; {capture['log']} is INCOMPLETE"
 
 
-def _interrupted_line(stopped: KeyboardInterrupt, label: str, out: Path, ran: bool, report: Path | None,
+def _interrupted_line(stopped: KeyboardInterrupt, label: str, out: Path, ran: bool, reports: list[Path],
                       no_report: str, expert: bool) -> str:
     """The one line of a Ctrl-C: when, and what was written."""
     from bench.drive.metrics import EventKind
@@ -115,7 +118,7 @@ def _interrupted_line(stopped: KeyboardInterrupt, label: str, out: Path, ran: bo
 
     run = stopped.run if isinstance(stopped, RunInterrupted) else None  # in a drive: its results are written
     wrote = [f"{_shown(out)}: summary.json, events.json" + ("" if expert else " per strategy")] if ran else []
-    wrote += [_shown(report)] if report is not None else []
+    wrote += [_shown(r) for r in reports]
     missing = [*(run.not_written if run is not None else ()), *([no_report] if no_report else [])]
     if run is not None:
         t = next((e.t for e in run.result.events if e.kind is EventKind.INTERRUPTED), run.result.summary.duration)
@@ -126,27 +129,62 @@ def _interrupted_line(stopped: KeyboardInterrupt, label: str, out: Path, ran: bo
             + (f" (not written: {', '.join(missing)})" if missing else ""))
 
 
-def run_configs(args: argparse.Namespace) -> tuple[RunConfig, list[RunConfig]]:
-    """The run's config from `python -m bench run`'s arguments, and one config per drive: the
-    expert's, or one per strategy in OUT/<strategy>."""
+def _presets(text: str | None) -> list[str] | None:
+    """The presets of `--regime a,b` (names or YAML paths); None without the flag."""
+    if text is None:
+        return None
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise ConfigError("--regime: give a preset name or YAML path, or several comma-separated")
+    folders = [_preset_folder(n) for n in names]
+    if len(set(folders)) != len(folders):
+        raise ConfigError(f"--regime: two presets would share a folder ({', '.join(names)})")
+    return names
+
+
+def _preset_folder(preset: str) -> str:
+    """OUT/<this>/ of a preset: its name, or a YAML file's stem."""
+    path = Path(preset)
+    return path.stem if path.suffix in (".yaml", ".yml") else preset
+
+
+def run_configs(args: argparse.Namespace, regime: str | None = None,
+                out: str | None = None) -> tuple[RunConfig, list[RunConfig]]:
+    """The run's config from `python -m bench run`'s arguments (in preset `regime` into `out`, when
+    given), and one config per drive: the expert's, or one per strategy in OUT/<strategy>."""
     flags = {k: getattr(args, k, None) for k in RUN_FLAGS} | _bus_flags(args)
-    base = build_config(args.config, **flags, out=args.out)
+    if regime is not None:
+        flags["regime"] = regime  # RunConfig.regime: one preset per run
+    base = build_config(args.config, **flags, out=out or args.out)
     if base.pilot is PilotKind.EXPERT:
         return base, [base]
-    out = Path(base.out)
-    return base, [build_config(args.config, **flags, strategy=s, out=str(out / s.value))
+    folder = Path(base.out)
+    return base, [build_config(args.config, **flags, strategy=s, out=str(folder / s.value))
                   for s in _strategies(args.strategy, base)]
 
 
+def run_plan(args: argparse.Namespace) -> tuple[RunConfig, list[tuple[str | None, list[RunConfig]]]]:
+    """Every drive of `python -m bench run`, per preset: one preset (or none given) into OUT/, several
+    (`--regime a,b`) one after the other into OUT/<preset>/."""
+    presets = _presets(getattr(args, "regime", None))
+    if presets is None or len(presets) == 1:
+        base, configs = run_configs(args, presets[0] if presets else None)
+        return base, [(presets[0] if presets else None, configs)]
+    root = Path(build_config(args.config, out=args.out).out)
+    plan = [(p, run_configs(args, p, str(root / _preset_folder(p)))[1]) for p in presets]
+    return replace(plan[0][1][0], out=str(root)), plan
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    base, configs = run_configs(args)
+    base, plan = run_plan(args)
     out = Path(base.out)
     expert = base.pilot is PilotKind.EXPERT
+    several = len(plan) > 1
     check_writable(out)  # a read-only or full folder: one line, exit 2, before any process starts
     from bench.drive.metrics import EventKind
     from bench.drive.run import RunInterrupted, RunOutputError, drive_configured, format_route, prepare  # PyBullet here
 
-    first = prepare(configs[0])
+    first = prepare(plan[0][1][0])
     print(f"layout   {first.layout.name}: {first.layout.cols} x {first.layout.rows} mats ({first.layout.source})")
     print(f"map      {_shown(first.map_path)}")
     print(f"texture  {_shown(first.texture_path)}")
@@ -155,56 +193,56 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(format_route(first.route))
     where = {EcuKind.EMULATOR: "over the CAN bus to the actuator-emulator process",
              EcuKind.EXTERNAL: "over the CAN bus to the external ECU", EcuKind.INPROCESS: "ECU in process"}[base.ecu]
-    if expert:
-        print(f"driving  the route with the expert driver on the PyBullet plant, {base.clock.value}, {where} ...",
-              flush=True)
-    else:
-        print(f"driving  the route with the behaviour networks ({_shown(Path(base.weights))}) chosen by the Behavior "
-              f"Selector, {len(configs)} strateg{'y' if len(configs) == 1 else 'ies'} "
-              f"({', '.join(c.strategy.value for c in configs)}), {base.clock.value}, {where}", flush=True)
-    results = []
-    ran: list[Path] = []  # run folders with results, for the report, however the runs ended
+    ran: dict[str | None, list[Path]] = {}  # per preset, run folders with results, however the runs ended
     stopped: KeyboardInterrupt | RunOutputError | None = None
-    for n, config in enumerate(configs):
-        label = "expert" if expert else config.strategy.value
-        t0 = time.perf_counter()
-        try:
-            run = first if n == 0 else prepare(config)
-            driven = drive_configured(config, run, log=lambda line: print(f"  {line}", flush=True), progress=label)
-        except KeyboardInterrupt as exc:  # in a drive (RunInterrupted: its results are written) or before one
-            stopped = exc
-            if isinstance(exc, RunInterrupted):
-                ran.append(Path(config.out))
+    label = ""
+    succeeded: list[bool] = []
+    width = max([14] + [len(_label(p if several else None, c)) for p, configs in plan for c in configs])
+    for preset, configs in plan:
+        if preset is not None:
+            print(f"preset   {preset}" + (f" -> {_shown(Path(configs[0].out).parent)}/" if several and not expert
+                                          else ""), flush=True)
+        if expert:
+            print(f"driving  the route with the expert driver on the PyBullet plant, {base.clock.value}, {where} ...",
+                  flush=True)
+        else:
+            print(f"driving  the route with the behaviour networks ({_shown(Path(configs[0].weights))}) chosen by the "
+                  f"Behavior Selector, {len(configs)} strateg{'y' if len(configs) == 1 else 'ies'} "
+                  f"({', '.join(c.strategy.value for c in configs)}), {base.clock.value}, {where}", flush=True)
+        for config in configs:
+            label = _label(preset if several else None, config)
+            t0 = time.perf_counter()
+            try:
+                run = first if config is plan[0][1][0] else prepare(config)
+                driven = drive_configured(config, run, log=lambda line: print(f"  {line}", flush=True),
+                                          progress=label)
+            except KeyboardInterrupt as exc:  # in a drive (RunInterrupted: its results are written) or before one
+                stopped = exc
+                if isinstance(exc, RunInterrupted):
+                    ran.setdefault(preset, []).append(Path(config.out))
+                break
+            except OutputError as exc:
+                stopped = exc if isinstance(exc, RunOutputError) else RunOutputError(exc, None)
+                if stopped.run is not None:
+                    ran.setdefault(preset, []).append(Path(config.out))
+                break
+            wall = time.perf_counter() - t0
+            ran.setdefault(preset, []).append(Path(config.out))
+            for e in driven.result.events:
+                if e.kind in (EventKind.ROUTE_ACCEPTED, EventKind.ROUTE_REJECTED):
+                    print(f"  routes   t={e.t:.2f} s {e.kind.value.split('_')[1]}: {e.detail}", flush=True)
+            if (line := _capture_line(driven.capture)) is not None:
+                print(f"  {line}", flush=True)
+            print(f"{label:<{width}} {_result_line(driven.result.summary, wall)}", flush=True)
+            succeeded.append(driven.result.summary.success)
+        if stopped is not None:
             break
-        except OutputError as exc:
-            stopped = exc if isinstance(exc, RunOutputError) else RunOutputError(exc, None)
-            if stopped.run is not None:
-                ran.append(Path(config.out))
-            break
-        wall = time.perf_counter() - t0
-        results.append(driven)
-        ran.append(Path(config.out))
-        for e in driven.result.events:
-            if e.kind in (EventKind.ROUTE_ACCEPTED, EventKind.ROUTE_REJECTED):
-                print(f"  routes   t={e.t:.2f} s {e.kind.value.split('_')[1]}: {e.detail}", flush=True)
-        if (line := _capture_line(driven.capture)) is not None:
-            print(f"  {line}", flush=True)
-        print(f"{label:<14} {_result_line(driven.result.summary, wall)}", flush=True)
-    report, no_report = None, ""
+    reports, no_report = [], ""
     if not expert and ran:
-        from bench.evaluation.report import ReportError, write_report
-
-        try:
-            with writing(out / "report.html"):
-                report = write_report(ran, out / "report.html",
-                                      title=f"selector-bench: {first.layout.name} / {base.route}")
-        except (OutputError, ReportError) as exc:
-            if stopped is None:
-                raise
-            no_report = f"report.html ({exc.cause if isinstance(exc, OutputError) else exc})"
+        reports, no_report = _write_run_reports(ran, out, several, f"selector-bench: {first.layout.name} / {base.route}",
+                                                stopped is not None)
     if isinstance(stopped, KeyboardInterrupt):
-        print(_interrupted_line(stopped, label, out, bool(ran), report, no_report, expert),
-              file=sys.stderr)
+        print(_interrupted_line(stopped, label, out, bool(ran), reports, no_report, expert), file=sys.stderr)
         return 130
     if stopped is not None:
         if no_report:
@@ -214,11 +252,43 @@ def _cmd_run(args: argparse.Namespace) -> int:
     logs = ", can.log" if base.ecu is not EcuKind.INPROCESS else ""
     files = f"config.json, route.json, series.csv, events.json, summary.json, speed.png, path.png{logs}"
     if expert:
-        print(f"wrote    {_shown(out)}/: {files}")
-        return 0 if results[0].result.summary.success else 1
-    print(f"wrote    {_shown(out)}/<strategy>/: {files}, switches.json")
-    print(f"report   {_shown(report)} (self-contained HTML), report.json, report_figures/")
+        print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}: {files}")
+        return 0 if all(succeeded) else 1
+    print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}<strategy>/: {files}, switches.json")
+    for report in reports:
+        print(f"report   {_shown(report)} (self-contained HTML), report.json, report_figures/")
     return 0
+
+
+def _label(preset: str | None, config: RunConfig) -> str:
+    """A drive's name in the run's lines: its strategy (or expert), after its preset when there are several."""
+    name = "expert" if config.pilot is PilotKind.EXPERT else config.strategy.value
+    return f"{_preset_folder(preset)}/{name}" if preset is not None else name
+
+
+def _write_run_reports(ran: dict[str | None, list[Path]], out: Path, several: bool, title: str,
+                       stopped: bool) -> tuple[list[Path], str]:
+    """The reports of what ran: per preset (OUT/report.html, or with several presets
+    OUT/<preset>/report.html and the combined OUT/report.html); after a stop, a report the folder
+    cannot take is named (the second value) rather than raised."""
+    from bench.evaluation.report import ReportError, write_combined_report, write_report
+
+    written: list[Path] = []
+    try:
+        for preset, folders in ran.items():
+            path = folders[0].parent / "report.html"
+            with writing(path):
+                written.append(write_report(folders, path, title=title + (f" ({preset})" if preset else ""),
+                                            preset=preset))
+        if several:
+            with writing(out / "report.html"):
+                written.append(write_combined_report({p: f for p, f in ran.items()}, out / "report.html",
+                                                     title=f"{title}: the presets against the paper"))
+    except (OutputError, ReportError) as exc:
+        if not stopped:
+            raise
+        return written, f"report.html ({exc.cause if isinstance(exc, OutputError) else exc})"
+    return written, ""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -243,6 +313,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="nets (default): camera -> behaviour networks -> Behavior Selector; expert: the map-aware "
                         "expert driver (the teacher of the networks)")
     s.add_argument("--strategy", help=f"all (default) or comma-separated of: {', '.join(Strategy)}")
+    s.add_argument("--regime", metavar="PRESET[,PRESET...]",
+                   help="the operating regime: a preset name or a regime YAML file; several, comma-separated, run "
+                        "one after the other into OUT/<preset>/<strategy>/ with a report per preset "
+                        "(OUT/<preset>/report.html) and the combined one, OUT/report.html, beside the paper's "
+                        "figures")
     s.add_argument("--weights", help="networks' folder with manifest.json (default nets/weights, shipped)")
     s.add_argument("--turn-distance", type=float,
                    help="selector's Turn Distance in m (default: the networks' manifest, i.e. the training data's; "
@@ -292,10 +367,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--fault-delay-cycles", type=int, help="delay in plant cycles of 10 ms (default 2)")
     f.add_argument("--fault-seed", type=int, help="seed of the fault insertion (default 0)")
     s.set_defaults(func=_cmd_run)
-    r = sub.add_parser("report", help="the combined HTML report of run folders",
-                       description="Write a self-contained HTML report (and report.json, PNG figures) of the given "
-                                   "run folders of `python -m bench run`.")
-    r.add_argument("runs", nargs="+", type=Path, help="run folders (one per strategy)")
+    r = sub.add_parser("report", help="the HTML report of run folders, of one preset or several side by side",
+                       description="Write a self-contained HTML report (and report.json, PNG figures beside it) of "
+                                   "the given run folders of `python -m bench run` (one preset, one run per "
+                                   "strategy), or with --preset (repeated) the combined report of several presets "
+                                   "side by side with the paper's figures.")
+    r.add_argument("runs", nargs="*", type=Path, help="run folders (one per strategy) of one preset")
+    r.add_argument("--preset", action="append", metavar="NAME=DIR[,DIR...]",
+                   help="a preset of the combined report: its name and its run folders, or one folder holding "
+                        "them (OUT/<preset>/ of `run --regime a,b`); repeat for each preset")
     r.add_argument("-o", "--output", type=Path, required=True, help="report.html to write")
     r.set_defaults(func=_cmd_report)
     for name, (_, text) in DELEGATED.items():  # listed here, parsed by their own command lines (main)
@@ -303,11 +383,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _cmd_report(args: argparse.Namespace) -> int:
-    from bench.evaluation.report import ReportError, write_report
+def _report_presets(specs: list[str]) -> dict[str, list[Path]]:
+    """{name: run folders} of `--preset NAME=DIR[,DIR...]`; a DIR without summary.json stands for
+    its sub-folders that have one."""
+    presets: dict[str, list[Path]] = {}
+    for spec in specs:
+        name, sep, dirs = spec.partition("=")
+        if not sep or not name.strip() or not dirs.strip():
+            raise ConfigError(f"--preset {spec!r}: give NAME=DIR[,DIR...]")
+        if name.strip() in presets:
+            raise ConfigError(f"--preset {name.strip()!r}: given twice")
+        folders = []
+        for d in (Path(x.strip()) for x in dirs.split(",") if x.strip()):
+            runs = [d] if (d / "summary.json").is_file() else sorted(p.parent for p in d.glob("*/summary.json"))
+            if not runs:
+                raise ConfigError(f"--preset {name.strip()}: {d}: neither a run folder nor a folder of run folders "
+                                  "(no summary.json)")
+            folders += runs
+        presets[name.strip()] = folders
+    return presets
 
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from bench.evaluation.report import ReportError, write_combined_report, write_report
+
+    if bool(args.runs) == bool(args.preset):
+        raise ConfigError("report: give run folders (one preset) or --preset NAME=DIR,... (several), not both")
+    presets = _report_presets(args.preset) if args.preset else None
     try:
-        path = write_report(args.runs, args.output)
+        with writing(args.output):
+            path = write_combined_report(presets, args.output) if presets else write_report(args.runs, args.output)
     except ReportError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -25,9 +25,21 @@ Events (edge-triggered: one event when a condition starts, not one per cycle):
   the end point is what tells).
 
 Summary: success = destination reached and stopped without leaving the road and without a
-collision; time to destination; route completion; RMS and max lateral offset; lane departures;
-mean squared speed error between the commanded ("predicted", the paper's metric) and the
-measured speed.
+collision; result = clean (a success without a lane departure), success (with lane departures) or
+failed (`reason` says why); time to destination; route completion; RMS and max lateral offset;
+lane departures; mean squared speed error between the commanded ("predicted", the paper's metric)
+and the measured speed, over the run and after the launch.
+
+Speed error and switches (what measures an interface mismatch rather than the ECU's rate limit):
+- the launch ends at the first cycle at which the car has moved (its measured speed exceeded
+  `MOVED_SPEED` at that cycle or before) and |commanded - measured| <= `LAUNCH_TOLERANCE`;
+  `mse_after_launch` is the mean squared error from that cycle to the end (None if never reached);
+- per behaviour switch (`switch_metrics`): the entry state (speed, heading error, lateral offset at
+  the switch's cycle) against the next behaviour's entry interface, with the verdict; the peak and
+  the integrated squared error (sum of error^2 x cycle time) over the window from the switch to the
+  next switch, at most `SWITCH_WINDOW_S`; and while the next behaviour is in control (to the next
+  switch or the end) the peak |lateral acceleration| (speed x yaw rate, the yaw rate by central
+  differences of the series' yaw), as grip use: that peak / (grip x g), and the peak |lateral offset|.
 """
 
 from __future__ import annotations
@@ -37,11 +49,14 @@ import enum
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from selector.behaviors import Behavior
+from selector.interface import EntryInterface, VehicleState
 from track_tiles.spec import DEFAULT_SPEC, TrackSpec
+from vehicle_urdf.car_spec import G, CarSpec
 
 from bench.output import WholeLineFile, writing
 
@@ -186,6 +201,57 @@ class EventDetector:
 
 # ----------------------------------------------------------------------------- summary
 
+LAUNCH_TOLERANCE = 0.05  # m/s: the car has reached its commanded speed when this close to it
+MOVED_SPEED = 0.05  # m/s: the car has moved once its measured speed exceeded this (the drive's "stopped")
+SWITCH_WINDOW_S = 1.5  # s: a switch's error window ends at the next switch or this long after it
+DEFAULT_GRIP = CarSpec().tyre_friction  # the URDF's tyre friction, when a run records no regime
+
+
+class RunOutcome(enum.StrEnum):
+    """What a user would call a run (summary.json's `result`; `success` keeps its meaning: clean or success)."""
+
+    CLEAN = "clean"  # at the goal and stopped, never left the road, no collision, no lane departure
+    SUCCESS = "success"  # the same, but it left its lane (lane departures > 0)
+    FAILED = "failed"  # not at the goal and stopped, or it left the road or collided (`reason` says which)
+
+
+def run_outcome(success: bool, lane_departures: int) -> RunOutcome:
+    if not success:
+        return RunOutcome.FAILED
+    return RunOutcome.CLEAN if lane_departures == 0 else RunOutcome.SUCCESS
+
+
+def _truthy(value: Any) -> bool:
+    return value is True or str(value).strip().lower() in ("true", "1")
+
+
+def outcome_of(row: Mapping[str, Any]) -> RunOutcome:
+    """A run's outcome from its summary.json or a campaign row (results.csv holds strings): its
+    `result` when it has one, else from `success` and `lane_departures`."""
+    result = row.get("result")
+    if result not in (None, ""):
+        return RunOutcome(str(result))
+    departures = row.get("lane_departures")
+    return run_outcome(_truthy(row.get("success")), int(float(departures)) if departures not in (None, "") else 0)
+
+
+def outcome_counts(rows: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    """runs, success (clean or success), clean and failed counts of summaries or campaign rows."""
+    outcomes = [outcome_of(r) for r in rows]
+    clean = outcomes.count(RunOutcome.CLEAN)
+    failed = outcomes.count(RunOutcome.FAILED)
+    return {"runs": len(outcomes), "success": len(outcomes) - failed, "clean": clean, "failed": failed}
+
+
+def launch_end_index(target_speed: np.ndarray, speed: np.ndarray, tolerance: float = LAUNCH_TOLERANCE,
+                     moved: float = MOVED_SPEED) -> int | None:
+    """The first row at which the car has moved (measured speed above `moved` at this row or an
+    earlier one) and is within `tolerance` of its commanded speed; None if there is none."""
+    v = np.asarray(speed, dtype=float)
+    has_moved = np.logical_or.accumulate(v > moved) if v.size else np.zeros(0, dtype=bool)
+    reached = np.flatnonzero(has_moved & (np.abs(np.asarray(target_speed, dtype=float) - v) <= tolerance))
+    return int(reached[0]) if reached.size else None
+
 
 @dataclass(frozen=True)
 class Summary:
@@ -201,6 +267,11 @@ class Summary:
     left_road: bool
     collisions: int
     mean_squared_speed_error: float
+    result: str  # RunOutcome's value: clean | success | failed
+    clean: bool
+    mse_after_launch: float | None  # (m/s)^2 from the launch's end on (None: never reached)
+    launch_end_t: float | None  # s: when the car first reached its commanded speed
+    launch_share: float | None  # of the run's summed squared speed error, the part before launch_end_t
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -241,6 +312,11 @@ def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_leng
     rerouted = [e.t for e in events if e.kind is EventKind.ROUTE_ACCEPTED]
     on_last = t >= rerouted[-1] - 1e-9 if rerouted else np.ones(n, dtype=bool)
     progress = np.asarray(series["progress"], dtype=float)[on_last]
+    departures = kinds.count(EventKind.LANE_DEPARTURE)
+    outcome = run_outcome(success, departures)
+    squared = error ** 2
+    k = launch_end_index(series["target_speed"], series["speed"])
+    total = float(squared.sum())
     return Summary(
         success=success,
         reason=reason,
@@ -250,8 +326,180 @@ def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_leng
         completion_pct=float(100.0 * np.clip(np.max(progress), 0, 1)) if progress.size else 0.0,
         rms_lateral_offset=float(np.sqrt(np.mean(lateral ** 2))) if n else 0.0,
         max_lateral_offset=float(np.max(np.abs(lateral))) if n else 0.0,
-        lane_departures=kinds.count(EventKind.LANE_DEPARTURE),
+        lane_departures=departures,
         left_road=left_road,
         collisions=collisions,
-        mean_squared_speed_error=float(np.mean(error ** 2)) if n else 0.0,
+        mean_squared_speed_error=float(np.mean(squared)) if n else 0.0,
+        result=outcome.value,
+        clean=outcome is RunOutcome.CLEAN,
+        mse_after_launch=float(np.mean(squared[k:])) if k is not None else None,
+        launch_end_t=float(t[k]) if k is not None else None,
+        launch_share=(float(squared[:k].sum()) / total if total > 0 else 0.0) if k is not None else None,
     )
+
+
+# ----------------------------------------------------------------------------- switches
+
+
+def switch_indices(behavior: np.ndarray) -> np.ndarray:
+    """Rows where the active behaviour differs from the row before."""
+    b = np.asarray(behavior)
+    return np.flatnonzero(b[1:] != b[:-1]) + 1
+
+
+def lateral_acceleration(series: Mapping[str, np.ndarray]) -> np.ndarray:
+    """speed x yaw rate per row (m/s^2, left positive); the yaw rate by central differences of the
+    unwrapped yaw over t (one-sided at the ends; 0 with fewer than two rows)."""
+    t = np.asarray(series["t"], dtype=float)
+    v = np.asarray(series["speed"], dtype=float)
+    if t.size < 2:
+        return np.zeros_like(v)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.gradient(np.unwrap(np.asarray(series["yaw"], dtype=float)), t)
+    return v * np.nan_to_num(rate, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def grip_use(lateral_accel: np.ndarray, grip: float) -> float:
+    """Peak |lateral acceleration| as a fraction of the tyres' limit grip x g (0 without rows)."""
+    a = np.abs(np.asarray(lateral_accel, dtype=float))
+    return float(a.max()) / (grip * G) if a.size else 0.0
+
+
+@dataclass(frozen=True)
+class SwitchMetrics:
+    """One behaviour switch of a run, measured (see the module docstring for each quantity)."""
+
+    t: float  # s, the switch's cycle
+    s: float  # m along the route
+    from_behavior: str
+    to_behavior: str
+    speed: float  # entry state at the switch: m/s
+    heading_error: float  # rad
+    lateral_offset: float  # m, left positive
+    interface: dict | None  # the next behaviour's entry interface (None: not known; a None bound: unbounded)
+    interface_ok: bool | None  # None: no interface and no switch log to judge by
+    violations: tuple[str, ...]
+    window_s: float  # the error window's length: to the next switch, at most SWITCH_WINDOW_S
+    peak_sq_error: float | None  # (m/s)^2 over the window (None: the switch has no row in the series)
+    integrated_sq_error: float | None  # (m/s)^2 s over the window
+    in_control_s: float  # how long the next behaviour was in control
+    peak_lateral_accel: float | None  # m/s^2, |.|, while it was in control
+    grip_use: float | None  # peak_lateral_accel / (grip x g)
+    peak_lateral_offset: float | None  # m, |.|, while it was in control
+    log: dict = field(default_factory=dict)  # the selector's own record of it (reason, late_by, held_cycles, ...)
+
+    @property
+    def verdict(self) -> str:
+        if self.interface_ok is None:
+            return "unknown"
+        return "ok" if self.interface_ok else "; ".join(self.violations)
+
+    def to_dict(self) -> dict:
+        """switches.json's entry: the measured figures, then the rest of the selector's record (its
+        `t`, the time of the camera frame it was given, as `frame_t`)."""
+        out = {"t": self.t, "s": self.s, "from": self.from_behavior, "to": self.to_behavior,
+               "speed": self.speed, "heading_error": self.heading_error, "lateral_offset": self.lateral_offset,
+               "interface": self.interface, "interface_ok": self.interface_ok,
+               "violations": list(self.violations), "broken": list(_broken(self.violations)),
+               "verdict": self.verdict, "window_s": self.window_s,
+               "peak_sq_error": self.peak_sq_error, "integrated_sq_error": self.integrated_sq_error,
+               "in_control_s": self.in_control_s, "peak_lateral_accel": self.peak_lateral_accel,
+               "grip_use": self.grip_use, "peak_lateral_offset": self.peak_lateral_offset}
+        if "t" in self.log:
+            out["frame_t"] = self.log["t"]
+        out.update({k: v for k, v in self.log.items() if k not in _MEASURED})
+        return out
+
+
+_MEASURED = {"t", "s", "from", "to", "speed", "heading_error", "lateral_offset", "interface_ok", "violations"}
+
+
+def _behaviour(name: str) -> Behavior | None:
+    return Behavior.__members__.get(str(name))
+
+
+def _verdict(to: str, state: VehicleState, interfaces: Mapping[Behavior, EntryInterface] | None,
+             log: Mapping | None) -> tuple[dict | None, bool | None, tuple[str, ...]]:
+    """The next behaviour's interface, whether it held and what broke it (the interface's words):
+    from `interfaces` when given, else the switch log's own verdict, else unknown."""
+    behaviour = _behaviour(to)
+    if interfaces is not None and behaviour in interfaces:
+        iface = interfaces[behaviour]
+        violations = iface.violations(state)
+        return iface.to_dict(), not violations, violations
+    if log is not None and "interface_ok" in log:
+        return None, bool(log["interface_ok"]), tuple(str(v) for v in log.get("violations", ()))
+    return None, None, ()
+
+
+# The entry state's quantity each of EntryInterface.violations' words is about.
+_VIOLATED = (("speed ", "speed"), ("|heading error|", "heading_error"), ("|lateral offset|", "lateral_offset"))
+
+
+def _broken(violations: Sequence[str]) -> tuple[str, ...]:
+    return tuple(key for prefix, key in _VIOLATED if any(v.startswith(prefix) for v in violations))
+
+
+def switch_metrics(series: Mapping[str, np.ndarray], log: Sequence[Mapping] | None = None,
+                   interfaces: Mapping[Behavior, EntryInterface] | None = None, grip: float = DEFAULT_GRIP,
+                   window_s: float = SWITCH_WINDOW_S) -> list[SwitchMetrics]:
+    """Every behaviour switch of `series`, measured. With the selector's switch `log` (switches.json
+    as the pilot wrote it), one entry per log entry, paired in order with the series' behaviour
+    changes of the same from/to (a logged switch without a row, as when a run ends on its cycle,
+    keeps the log's entry state and has no error figures); without it, one per behaviour change."""
+    t = np.asarray(series["t"], dtype=float)
+    behavior = np.asarray(series["behavior"]).astype(str)
+    rows = list(switch_indices(behavior))
+    bounds = rows[1:] + [len(t)]
+    squared = (np.asarray(series["target_speed"], dtype=float) - np.asarray(series["speed"], dtype=float)) ** 2
+    lat_acc = lateral_acceleration(series)
+    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if t.size >= 2 else 0.0)) if t.size else t
+
+    def measured(i: int, end: int, entry: Mapping | None) -> SwitchMetrics:
+        state = VehicleState(float(series["speed"][i]), float(series["heading_error"][i]),
+                             float(series["lateral_offset"][i]))
+        iface, ok, violations = _verdict(behavior[i], state, interfaces, entry)
+        window = np.arange(i, end)
+        window = window[t[window] < t[i] + window_s - 1e-9]
+        control = slice(i, end)
+        end_t = t[end] if end < len(t) else t[-1] + dt[-1]
+        peak_acc = float(np.abs(lat_acc[control]).max())
+        return SwitchMetrics(
+            t=float(t[i]), s=float(series["s"][i]), from_behavior=behavior[i - 1], to_behavior=behavior[i],
+            speed=state.speed, heading_error=state.heading_error, lateral_offset=state.lateral_offset,
+            interface=iface, interface_ok=ok, violations=violations,
+            window_s=float(min(end_t - t[i], window_s)), peak_sq_error=float(squared[window].max()),
+            integrated_sq_error=float(np.sum(squared[window] * dt[window])), in_control_s=float(end_t - t[i]),
+            peak_lateral_accel=peak_acc, grip_use=peak_acc / (grip * G),
+            peak_lateral_offset=float(np.abs(np.asarray(series["lateral_offset"], dtype=float)[control]).max()),
+            log=dict(entry or {}))
+
+    if log is None:
+        return [measured(i, end, None) for i, end in zip(rows, bounds)]
+    out, k = [], 0
+    for entry in log:
+        match = next((j for j in range(k, len(rows))
+                      if behavior[rows[j] - 1] == entry.get("from") and behavior[rows[j]] == entry.get("to")), None)
+        if match is not None:
+            out.append(measured(rows[match], bounds[match], entry))
+            k = match + 1
+            continue
+        state = VehicleState(float(entry.get("speed", 0.0)), float(entry.get("heading_error", 0.0)),
+                             float(entry.get("lateral_offset", 0.0)))
+        iface, ok, violations = _verdict(str(entry.get("to")), state, interfaces, entry)
+        out.append(SwitchMetrics(
+            t=float(entry.get("t") or (t[-1] if t.size else 0.0)), s=float(entry.get("s", 0.0)),
+            from_behavior=str(entry.get("from")), to_behavior=str(entry.get("to")), speed=state.speed,
+            heading_error=state.heading_error, lateral_offset=state.lateral_offset, interface=iface,
+            interface_ok=ok, violations=violations, window_s=0.0, peak_sq_error=None, integrated_sq_error=None,
+            in_control_s=0.0, peak_lateral_accel=None, grip_use=None, peak_lateral_offset=None, log=dict(entry)))
+    return out
+
+
+def switch_summary(switches: Sequence[SwitchMetrics], series: Mapping[str, np.ndarray], grip: float) -> dict:
+    """summary.json's figures of the switches: the largest peak squared error after one and the
+    run's grip use (over every row), with the window and the grip they were measured with."""
+    peaks = [m.peak_sq_error for m in switches if m.peak_sq_error is not None]
+    return {"switch_window_s": SWITCH_WINDOW_S, "grip": grip,
+            "peak_switch_sq_error": max(peaks) if peaks else None,
+            "grip_use_max": grip_use(lateral_acceleration(series), grip)}

@@ -322,15 +322,17 @@ def _write_results(folder: RunFolder, run: PreparedRun, pilot: Pilot, result: Dr
 
     pilot_results = pilot.results()
     extra.update(pilot_results.summary)
+    series = read_time_series(result.series_path)
+    switches, switch_figures = folder.measure_switches(series, pilot_results.switches)  # entry state, error, grip
+    extra.update(switch_figures)
     extra["route_requests"] = {"answered": len(routes.decisions),
                                "accepted": sum(1 for _, d in routes.decisions if d.accepted)}
     summary = {**result.summary.to_dict(), **extra}
     attempt(folder / SUMMARY, lambda: folder.write_summary(summary))
     attempt(folder / EVENTS, lambda: folder.write_events(result.events))
     if pilot_results.switches is not None:
-        attempt(folder / SWITCHES, lambda: folder.write_switches(pilot_results.switches))
+        attempt(folder / SWITCHES, lambda: folder.write_switches([m.to_dict() for m in switches]))
     attempt(folder / ROUTE_REQUESTS, lambda: folder.write_route_requests(routes.to_dict()))
-    series = read_time_series(result.series_path)
     attempt(folder / SPEED_PNG, lambda: speed_figure(series, folder / SPEED_PNG, title))
 
     def overlay(canvas: Canvas) -> None:

@@ -10,7 +10,7 @@ names and formats of the files live in one place:
 | `<layout>.xodr`, `route.json`, `route.png` | when the run is prepared | the map, the planned route, its picture |
 | `series.csv` | row by row during the drive | the time series (`bench.drive.metrics`) |
 | `summary.json`, `events.json` | first after the drive | the run's figures and what happened |
-| `switches.json` | after the drive, network runs | every behaviour switch |
+| `switches.json` | after the drive, network runs | every behaviour switch, measured (`bench.drive.metrics.switch_metrics`) |
 | `route_requests.json` | after the drive | the command centre's requests and their answers |
 | `speed.png`, `path.png` | last | the figures |
 | `can.log` (`.asc`, `.blf`) | frame by frame, by the capture process | the bus |
@@ -29,14 +29,18 @@ import json
 import os
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
-from typing import Any, Iterable
+import math
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
+
+from selector.interface import EntryInterface, interfaces_from_manifest, interfaces_from_networks_manifest
+from selector.behaviors import Behavior
 
 from bench.output import writing
 
 from .config import RunConfig
-from .metrics import Event, read_time_series
+from .metrics import DEFAULT_GRIP, Event, SwitchMetrics, read_time_series, switch_metrics, switch_summary
 
 CONFIG = "config.json"
 ROUTE = "route.json"
@@ -157,6 +161,27 @@ class RunFolder:
         """route_requests.json, or None when the run has none (a run from before they existed)."""
         return self._mapping(ROUTE_REQUESTS) if (self / ROUTE_REQUESTS).is_file() else None
 
+    def read_switches(self) -> list | None:
+        """switches.json (the selector's switch log, measured), or None when the run has none (the expert's)."""
+        if not (self / SWITCHES).is_file():
+            return None
+        data = self._json(SWITCHES)
+        if not isinstance(data, list):
+            raise RunFolderError(f"{self / SWITCHES}: not a switches.json of a run (a list)")
+        return data
+
+    def measure_switches(self, series: Mapping[str, np.ndarray],
+                         log: Sequence[Mapping] | None) -> tuple[list[SwitchMetrics], dict]:
+        """Every switch of the run measured (`switch_metrics`) against the entry interfaces and with
+        the grip of its config.json (`run_interfaces`, `run_grip`), and their summary.json figures."""
+        try:
+            config = self.read_config() if (self / CONFIG).is_file() else {}
+        except RunFolderError:
+            config = {}
+        grip = run_grip(config)
+        switches = switch_metrics(series, log, run_interfaces(config), grip)
+        return switches, switch_summary(switches, series, grip)
+
     def read_series(self, min_rows: int = 1) -> dict[str, np.ndarray]:
         """series.csv by column (numbers as float arrays); at least `min_rows` rows."""
         path = self / SERIES
@@ -169,3 +194,32 @@ class RunFolder:
         if len(series.get("t", ())) < min_rows:
             raise RunFolderError(f"{path}: no rows" if min_rows == 1 else f"{path}: fewer than {min_rows} rows")
         return series
+
+
+def run_grip(config: Mapping[str, Any]) -> float:
+    """The run's tyre grip (friction coefficient): its config.json's `regime.grip`, else the URDF's."""
+    regime = config.get("regime")
+    grip = regime.get("grip") if isinstance(regime, Mapping) else None
+    if isinstance(grip, (int, float)) and not isinstance(grip, bool) and math.isfinite(grip) and grip > 0:
+        return float(grip)
+    return DEFAULT_GRIP
+
+
+def run_interfaces(config: Mapping[str, Any]) -> dict[Behavior, EntryInterface] | None:
+    """The entry interfaces the run's selector judged its switches by: config.json's
+    `selector.interfaces` (what `interfaces_from_networks_manifest` made of the weights' measured
+    interfaces), else those of the run's weights manifest; None when neither can be read."""
+    selector = config.get("selector")
+    table = selector.get("interfaces") if isinstance(selector, Mapping) else None
+    try:
+        if isinstance(table, Mapping) and table:
+            return interfaces_from_manifest(table)
+        run = config.get("run")
+        weights = run.get("weights") if isinstance(run, Mapping) else None
+        if weights:
+            from nets.weights import read_manifest
+
+            return interfaces_from_networks_manifest(read_manifest(weights))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return None

@@ -1,15 +1,19 @@
-"""The combined report of a set of runs (one per strategy): a self-contained HTML file plus PNGs.
+"""The reports of runs: one per preset (one run per strategy) and one over several presets.
 
-    python -m bench report RUN_DIR [RUN_DIR ...] -o report.html
+    python -m bench report RUN_DIR [RUN_DIR ...] -o report.html          # one preset
+    python -m bench report --preset robust=DIR,DIR --preset paper=DIR,DIR -o report.html
 
 What people look at (the paper's section 4): per run, the squared error between predicted
 (commanded) and actual speed over time with the behaviour switches marked (the paper's figures
-3-6), a close-up around the Follow Lane -> Turn Right switch, speed and steering over time and
-the driven path over the track; a table of the figures of merit beside the paper's own results,
-and a sentence per strategy on where ours agrees or differs. Every number comes from the run
-folders (summary.json, series.csv, switches.json); nothing is typed in except the paper's figures.
-Images are embedded (base64), so the HTML file can be mailed or archived alone. The page is the
-Jinja2 template `templates/report.html.j2` (autoescaped: a value from a run folder is always text).
+3-6), close-ups (around the Follow Lane -> Turn Right switch, around the run's largest spike, and
+around Turn Right and the Cross Crossing nearest it), speed and steering over time and the driven
+path over the track; a table of the figures of merit beside the paper's own results, every switch
+measured (entry state against the next network's interface, peak and integrated squared error,
+grip use), and where ours agrees with the paper or differs, with the mechanism as measured
+(`report_paper.py`). Every number comes from the run folders (summary.json, series.csv,
+switches.json, config.json); nothing is typed in except the paper's figures. Images are embedded
+(base64), so the HTML file can be mailed or archived alone. The pages are Jinja2 templates in
+`templates/` (autoescaped: a value from a run folder is always text).
 """
 
 from __future__ import annotations
@@ -18,9 +22,9 @@ import base64
 import functools
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import jinja2
 
@@ -32,20 +36,15 @@ import numpy as np  # noqa: E402
 
 from selector.selector_config import Strategy  # noqa: E402
 
-from bench.drive.figures import speed_figure, steering_figure, switch_closeup_figure, switch_indices  # noqa: E402
+from bench.drive.figures import (speed_figure, spike_closeup_figure, steering_figure,  # noqa: E402
+                                 stretch_closeup_figure, switch_closeup_figure)
+from bench.drive.metrics import (LAUNCH_TOLERANCE, MOVED_SPEED, SWITCH_WINDOW_S, launch_end_index,  # noqa: E402
+                                 outcome_of, switch_indices)
 from bench.drive.run_folder import RunFolder, RunFolderError  # noqa: E402
 
-# The paper's results (section 4.3), full-size units: mean squared speed error and time.
-PAPER = {
-    "basic": {"text": "failed (unstable after the Follow Lane -> turn switch)", "success": False},
-    "transition": {"text": "success; mean squared error 14.9", "success": True, "mse": 14.9},
-    "interpolation": {"text": "success; mean squared error 5.8 (lowest), no spikes at switches", "success": True,
-                      "mse": 5.8},
-    "hybrid": {"text": "success; about 25 s, 25 % slower than the others", "success": True, "time_ratio": 1.25},
-    "interface": {"text": "(not in the paper: our fifth strategy)", "success": None},
-}
+from .report_paper import PAPER, PAPER_NOTE, claims_sentence, comparison_sentence, paper_claims  # noqa: E402
+
 ORDER = tuple(s.value for s in Strategy)
-PEAK_WINDOW_S = 1.0  # "peak error after switches": max squared error within this time after any switch
 
 
 class ReportError(ValueError):
@@ -58,6 +57,8 @@ class RunResult:
     strategy: str
     summary: dict
     series: dict[str, np.ndarray]
+    switches: list[dict] = field(default_factory=list)  # SwitchMetrics.to_dict() per switch
+    switch_figures: dict = field(default_factory=dict)  # their summary figures (metrics.switch_summary)
 
     @property
     def name(self) -> str:
@@ -65,42 +66,57 @@ class RunResult:
 
 
 def load_run(folder: str | Path) -> RunResult:
+    """A run folder's summary and series, and its switches measured (from series.csv, the switch
+    log in switches.json and the interfaces and grip of config.json)."""
     run = RunFolder(folder)
     try:
         summary, series = run.read_summary(), run.read_series()
+        log = run.read_switches()
     except RunFolderError as exc:
         raise ReportError(str(exc)) from None
-    return RunResult(run.path, str(summary.get("strategy", "")), summary, series)
+    measured, figures = run.measure_switches(series, log)
+    return RunResult(run.path, str(summary.get("strategy", "")), summary, series,
+                     [m.to_dict() for m in measured], figures)
 
 
-def peak_error_after_switches(series: dict[str, np.ndarray], window_s: float = PEAK_WINDOW_S) -> float:
-    """Max squared speed error within `window_s` after any behaviour switch (0 without switches)."""
-    t, err = series["t"], (series["target_speed"] - series["speed"]) ** 2
-    peak = 0.0
-    for i in switch_indices(series["behavior"]):
-        sel = (t >= t[i]) & (t <= t[i] + window_s)
-        peak = max(peak, float(err[sel].max()))
-    return peak
+def _number(v) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
 
 def table_row(r: RunResult) -> dict:
+    """The figures of one run, as every table of the reports shows them (keys stable: report.json)."""
     s = r.summary
     compute = s.get("compute_ms_per_cycle", {})
+    outcome = outcome_of(s)
+    err = (r.series["target_speed"] - r.series["speed"]) ** 2
+    k = launch_end_index(r.series["target_speed"], r.series["speed"])
+    peaks = [m["peak_sq_error"] for m in r.switches if m.get("peak_sq_error") is not None]
     return {
         "strategy": r.name,
-        "success": bool(s.get("success")),
+        "result": outcome.value,
+        "clean": outcome.value == "clean",
+        "success": outcome.value != "failed",
         "reason": s.get("reason", ""),
-        "time": s.get("time_to_destination"),
-        "mse": float(s.get("mean_squared_speed_error", float("nan"))),
-        "peak": peak_error_after_switches(r.series),
+        "time_s": _number(s.get("time_to_destination")),
+        "duration": _number(s.get("duration")),
+        "mse": _number(s.get("mean_squared_speed_error")),
+        "mse_after_launch": float(np.mean(err[k:])) if k is not None else None,
+        "launch_end_t": float(r.series["t"][k]) if k is not None else None,
+        "launch_share": (float(err[:k].sum() / err.sum()) if err.sum() > 0 else 0.0) if k is not None else None,
+        "peak": max(peaks) if peaks else None,
         "rms_lat_cm": float(s.get("rms_lateral_offset", float("nan"))) * 100,
         "max_lat_cm": float(s.get("max_lateral_offset", float("nan"))) * 100,
         "departures": int(s.get("lane_departures", 0)),
         "violations": s.get("interface_violations"),
+        "breaking": sum(1 for m in r.switches if m.get("interface_ok") is False),
         "switches": s.get("switches"),
+        "grip": r.switch_figures.get("grip"),
+        "grip_use_max": r.switch_figures.get("grip_use_max"),
         "compute_ms": compute.get("mean"),
         "compute_p99_ms": compute.get("p99"),
         "capture": s.get("capture", "n/a"),  # n/a: a summary from before the capture block
+        "regime": s.get("regime"),
+        "regime_mismatch": [str(x) for x in s.get("regime_mismatch") or ()],
     }
 
 
@@ -118,40 +134,6 @@ def capture_text(capture: dict | None) -> str:
             + (f"; capture lost at t={lost:.2f} s" if lost is not None else "") + f" ({capture.get('detail', '')})")
 
 
-def comparison_sentence(row: dict, rows: dict[str, dict]) -> str:
-    """Where our run agrees with the paper's and where it differs, from the numbers."""
-    name = row["strategy"]
-    paper = PAPER.get(name)
-    if paper is None or paper["success"] is None:
-        base = rows.get("interpolation")
-        ref = (f"; against interpolation: mean squared error {row['mse']:.4f} vs {base['mse']:.4f}"
-               if base and base is not row else "")
-        return (f"Beyond the paper: {'succeeded' if row['success'] else 'failed (' + row['reason'] + ')'}, "
-                f"{_or_none(row['violations'])} interface violations at switches{ref}.")
-    ours = "succeeded" if row["success"] else f"failed ({row['reason']})"
-    agree = "Agrees" if paper["success"] == row["success"] else "Differs"
-    text = f"{agree} with the paper on the outcome: ours {ours}; the paper: {paper['text']}."
-    if name == "basic" and row["success"]:
-        text += (f" The interface mismatch still shows (peak squared error after a switch {row['peak']:.3f} "
-                 f"(m/s)^2), but our turn networks were trained on entries up to 2 m/s (robustness data) and "
-                 f"brake the car inside the Turn Distance; the evaluation campaign's Turn Distance sweep (README) "
-                 f"shows where basic starts to fail.")
-    if name == "basic" and not row["success"]:
-        text += " As in the paper, the turn network was handed a car far above turn speed."
-    tr, ip = rows.get("transition"), rows.get("interpolation")
-    if name in ("transition", "interpolation") and tr and ip and tr["success"] and ip["success"] and ip["mse"] > 0:
-        ratio = tr["mse"] / ip["mse"]
-        text += (f" Transition / interpolation mean squared error: ours {ratio:.2f}x, the paper's "
-                 f"{14.9 / 5.8:.2f}x ({'same ordering' if ratio > 1 else 'opposite ordering'}).")
-    if name == "hybrid" and row["success"] and row["time"]:
-        others = [rows[k]["time"] for k in ("transition", "interpolation") if k in rows and rows[k]["time"]]
-        if others:
-            ratio = row["time"] / (sum(others) / len(others))
-            text += (f" Time against transition and interpolation: ours {ratio:.2f}x, the paper's about 1.25x "
-                     f"({'slower, as in the paper' if ratio > 1.02 else 'not slower here'}).")
-    return text
-
-
 def _json_number(v):
     """report.json is strict JSON: a number a summary did not have (NaN here) is null, as "n/a" in the HTML."""
     return None if isinstance(v, float) and not math.isfinite(v) else v
@@ -161,7 +143,7 @@ def _or_none(v) -> str:
     return "n/a" if v is None else str(v)
 
 
-def combined_error_figure(results: Sequence[RunResult], out: Path) -> Path:
+def combined_error_figure(results: Sequence[RunResult], out: Path, title: str = "") -> Path:
     fig, axes = plt.subplots(len(results), 1, figsize=(10, 2.0 * len(results) + 0.6), sharex=True,
                              constrained_layout=True, squeeze=False)
     for ax, r in zip(axes[:, 0], results):
@@ -170,17 +152,18 @@ def combined_error_figure(results: Sequence[RunResult], out: Path) -> Path:
         ax.plot(t, err, color="#d95f02", lw=1.0)
         ax.plot(t[sw], err[sw], "o", color="red", ms=4)
         ax.set_ylabel("(m/s)$^2$")
-        ax.set_title(f"{r.name}: mean {np.mean(err):.4f}, {'success' if r.summary.get('success') else 'FAILED'}",
-                     fontsize=9, loc="left")
+        ax.set_title(f"{r.name}: mean {np.mean(err):.4f}, {outcome_of(r.summary).value}", fontsize=9, loc="left")
     axes[-1, 0].set_xlabel("time (s)")
-    fig.suptitle("squared error between predicted and actual speed (red dots: behaviour switches)", fontsize=10)
+    fig.suptitle((f"{title}: " if title else "") + "squared error between predicted and actual speed "
+                 "(red dots: behaviour switches)", fontsize=10)
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
 
 
 TEMPLATES = Path(__file__).with_name("templates")
-TEMPLATE = "report.html.j2"  # the page itself; autoescaped, so every value from a run folder is text
+TEMPLATE = "report.html.j2"  # the page of one preset; autoescaped, so every value from a run folder is text
+COMBINED_TEMPLATE = "combined.html.j2"  # the page over several presets
 
 
 def _data_uri(path: Path | None) -> str | None:
@@ -194,13 +177,28 @@ def _fmt(v, spec: str) -> str:
     return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
 
 
+def _deg(v) -> float | None:
+    return None if v is None else math.degrees(v)
+
+
+def _cm(v) -> float | None:
+    return None if v is None else v * 100
+
+
 @functools.lru_cache(maxsize=1)
 def _environment() -> jinja2.Environment:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True,
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
     env.filters["fmt"] = _fmt
     env.filters["or_none"] = _or_none
+    env.filters["deg"] = _deg
+    env.filters["cm"] = _cm
     return env
+
+
+def definitions() -> dict:
+    """The constants the reports' definitions name."""
+    return {"launch_tolerance": LAUNCH_TOLERANCE, "moved_speed": MOVED_SPEED, "window_s": SWITCH_WINDOW_S}
 
 
 def _route_requests(results: Sequence[RunResult]) -> list[dict[str, object]]:
@@ -219,36 +217,126 @@ def _route_requests(results: Sequence[RunResult]) -> list[dict[str, object]]:
     return rows
 
 
-def write_report(run_dirs: Sequence[str | Path], out: str | Path, title: str = "selector-bench report") -> Path:
+def _load_preset(run_dirs: Sequence[str | Path]) -> list[RunResult]:
     results = sorted((load_run(d) for d in run_dirs),
                      key=lambda r: ORDER.index(r.name) if r.name in ORDER else len(ORDER))
     if not results:
         raise ReportError("no run folders given")
+    return results
+
+
+@dataclass
+class PresetReport:
+    """One preset's runs with their table rows, switches and comparison with the paper."""
+
+    name: str
+    results: list[RunResult]
+    rows: dict[str, dict]
+    claims: list[dict]
+
+    @classmethod
+    def of(cls, name: str | None, run_dirs: Sequence[str | Path]) -> "PresetReport":
+        results = _load_preset(run_dirs)
+        rows = {r.name: table_row(r) for r in results}
+        claims = paper_claims(rows, {r.name: r.switches for r in results})
+        regime = next((row["regime"] for row in rows.values() if row.get("regime")), None)
+        return cls(name or (str(regime) if regime else ""), results, rows, claims)
+
+    def page_rows(self) -> list[dict]:
+        switches = {r.name: r.switches for r in self.results}
+        return [{**row, "log": capture_text(row["capture"]), "paper": PAPER.get(name, {}).get("text", ""),
+                 "vs_paper": comparison_sentence(row, self.rows, switches[name])} for name, row in self.rows.items()]
+
+    def to_json(self) -> dict:
+        runs = {}
+        for r in self.results:
+            row = self.rows[r.name]
+            runs[r.name] = {**{k: _json_number(v) for k, v in row.items()},
+                            "vs_paper": comparison_sentence(row, self.rows, r.switches),
+                            "switches": [{k: _json_number(v) for k, v in m.items()} for m in r.switches]}
+        return {"preset": self.name or None, "runs": runs, "vs_paper": self.claims,
+                "summary": claims_sentence(self.name or "this preset", self.claims)}
+
+
+def write_report(run_dirs: Sequence[str | Path], out: str | Path, title: str = "selector-bench report",
+                 preset: str | None = None) -> Path:
+    """The report of one preset's runs (one per strategy): `out` (HTML), report.json and
+    report_figures/ beside it. `preset`: its name (default: the runs' `regime`)."""
+    report = PresetReport.of(preset, run_dirs)
+    results = report.results
     out = Path(out)
     fig_dir = out.parent / "report_figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    rows = {r.name: table_row(r) for r in results}
-    combined = combined_error_figure(results, fig_dir / "squared_error_all.png")
+    combined = combined_error_figure(results, fig_dir / "squared_error_all.png", report.name)
     runs = []
     for r in results:
-        closeup = switch_closeup_figure(r.series, fig_dir / f"{r.name}_closeup.png", r.name)
-        steering = steering_figure(r.series, fig_dir / f"{r.name}_steering.png", f"{r.name}: steering and blend")
-        speed = speed_figure(r.series, fig_dir / f"{r.name}_speed.png", f"{r.name}: speed and squared speed error")
-        runs.append({"name": r.name, "speed": _data_uri(speed), "closeup": _data_uri(closeup),
-                     "path": _data_uri(r.folder / "path.png"), "steering": _data_uri(steering)})
+        f = lambda kind: fig_dir / f"{r.name}_{kind}.png"  # noqa: E731
+        runs.append({
+            "name": r.name,
+            "speed": _data_uri(speed_figure(r.series, f("speed"), f"{r.name}: speed and squared speed error")),
+            "closeups": [
+                {"alt": "close-up at the Follow Lane -> Turn Right switch",
+                 "uri": _data_uri(switch_closeup_figure(r.series, f("closeup"), r.name))},
+                {"alt": "close-up at the largest spike after the launch",
+                 "uri": _data_uri(spike_closeup_figure(r.series, f("spike"), r.name))},
+                {"alt": "close-up around Turn Right and the Cross Crossing nearest it",
+                 "uri": _data_uri(stretch_closeup_figure(r.series, f("turn_right_crossing"), r.name))},
+            ],
+            "path": _data_uri(r.folder / "path.png"),
+            "steering": _data_uri(steering_figure(r.series, f("steering"), f"{r.name}: steering and blend")),
+            "switches": r.switches,
+        })
     first = results[0].summary
     page = _environment().get_template(TEMPLATE).render(
         title=title,
+        preset=report.name,
         first={k: str(first.get(k, "?")) for k in ("layout", "route", "weights", "bus", "clock")},
-        rows=[{**row, "log": capture_text(row["capture"]), "paper": PAPER.get(name, {}).get("text", ""),
-               "vs_paper": comparison_sentence(row, rows)} for name, row in rows.items()],
+        rows=report.page_rows(),
+        claims=report.claims,
+        summary=claims_sentence(report.name or "this preset", report.claims),
+        paper_note=PAPER_NOTE,
+        defs=definitions(),
         route_requests=_route_requests(results),
         combined=_data_uri(combined),
         runs=runs,
     )
     out.write_text(page, encoding="utf-8")
-    runs_json = {n: {**{k: _json_number(v) for k, v in row.items()}, "vs_paper": comparison_sentence(row, rows)}
-                 for n, row in rows.items()}
-    (out.parent / "report.json").write_text(json.dumps({"runs": runs_json}, indent=2, default=str, allow_nan=False)
+    (out.parent / "report.json").write_text(json.dumps(report.to_json(), indent=2, default=str, allow_nan=False)
                                             + "\n")
     return out
+
+
+def write_combined_report(presets: Mapping[str, Sequence[str | Path]], out: str | Path,
+                          title: str = "selector-bench: the presets against the paper") -> Path:
+    """One report over several presets ({name: its run folders}): their tables side by side with
+    the paper's figures, per preset where it agrees with the paper and where not (with the
+    measured mechanism), every switch measured; `out` (HTML), report.json and report_figures/."""
+    if not presets:
+        raise ReportError("no presets given")
+    reports = [PresetReport.of(name, dirs) for name, dirs in presets.items()]
+    out = Path(out)
+    fig_dir = out.parent / "report_figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    strategies = sorted({n for rep in reports for n in rep.rows},
+                        key=lambda n: ORDER.index(n) if n in ORDER else len(ORDER))
+    pages = []
+    for rep in reports:
+        figure = combined_error_figure(rep.results, fig_dir / f"{_safe(rep.name)}_squared_error_all.png", rep.name)
+        own = out.parent / _safe(rep.name) / "report.html"
+        pages.append({"name": rep.name, "rows": rep.rows, "claims": rep.claims,
+                      "summary": claims_sentence(rep.name, rep.claims), "figure": _data_uri(figure),
+                      "link": f"{_safe(rep.name)}/report.html" if own.is_file() else None,
+                      "layout": str(rep.results[0].summary.get("layout", "?")),
+                      "route": str(rep.results[0].summary.get("route", "?")),
+                      "mismatch": sorted({m for row in rep.rows.values() for m in row["regime_mismatch"]}),
+                      "switches": {r.name: r.switches for r in rep.results}})
+    page = _environment().get_template(COMBINED_TEMPLATE).render(
+        title=title, presets=pages, strategies=strategies, paper=PAPER, paper_note=PAPER_NOTE, defs=definitions())
+    out.write_text(page, encoding="utf-8")
+    data = {"presets": {rep.name: rep.to_json() for rep in reports}, "paper": PAPER}
+    (out.parent / "report.json").write_text(json.dumps(data, indent=2, default=str, allow_nan=False) + "\n")
+    return out
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "preset"

@@ -4,40 +4,60 @@ from __future__ import annotations
 
 import base64
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bench.drive.metrics import TimeSeriesWriter
-from bench.evaluation.report import (ReportError, comparison_sentence, peak_error_after_switches, table_row,
-                                     write_report, load_run)
+from bench.cli.main import main
+from bench.evaluation.report import ReportError, comparison_sentence, load_run, table_row, write_combined_report, write_report
+
+REPO = Path(__file__).resolve().parents[2]
 
 
-def _run(folder, strategy: str, success: bool, speeds, targets, behaviors, time_to_destination=12.0):
+TURN_RIGHT = {"speed_min": 0.0, "speed_max": 1.2, "heading_error_max": 0.25, "lateral_offset_max": 0.06}
+FOLLOW_LANE = {"speed_min": 0.0, "speed_max": None, "heading_error_max": 0.5, "lateral_offset_max": 0.15}
+
+
+def _run(folder, strategy: str, success: bool, speeds, targets, behaviors, time_to_destination=12.0, departures=0,
+         lateral=0.0):
     folder.mkdir(parents=True)
     with TimeSeriesWriter(folder / "series.csv") as w:
         for i, (v, vt, b) in enumerate(zip(speeds, targets, behaviors)):
             w.write({"t": i * 0.02, "x": 0.0, "y": 0.0, "yaw": 0.0, "speed": v, "target_speed": vt,
                      "steering": 0.0, "steering_cmd": 0.0, "behavior": b, "blend": 0.0, "s": i * 0.02,
-                     "lateral_offset": 0.0, "heading_error": 0.0, "distance_to_next": 1.0, "progress": 0.5})
+                     "lateral_offset": lateral, "heading_error": 0.0, "distance_to_next": 1.0, "progress": 0.5})
     err = (np.asarray(targets) - np.asarray(speeds)) ** 2
     (folder / "summary.json").write_text(json.dumps({
         "strategy": strategy, "success": success, "reason": "destination reached" if success else "left the road",
         "time_to_destination": time_to_destination if success else None, "mean_squared_speed_error": float(err.mean()),
-        "rms_lateral_offset": 0.01, "max_lateral_offset": 0.03, "lane_departures": 0, "switches": 2,
+        "duration": (len(speeds) - 1) * 0.02,
+        "rms_lateral_offset": 0.01, "max_lateral_offset": 0.03, "lane_departures": departures, "switches": 2,
         "interface_violations": 1, "compute_ms_per_cycle": {"mean": 0.8, "p99": 1.5}, "layout": "paper",
         "route": "default", "bus": "test", "clock": "lockstep"}))
+    (folder / "config.json").write_text(json.dumps({"selector": {"interfaces": {"TURN_RIGHT": TURN_RIGHT,
+                                                                              "FOLLOW_LANE": FOLLOW_LANE}}}))
     return folder
 
 
-def test_peak_error_after_switches_by_hand():
-    t = np.arange(0, 3.0, 0.5)  # switches at t = 1.0 (row 2) and t = 2.5 (row 5)
-    series = {"t": t, "speed": np.zeros(6), "target_speed": np.array([3.0, 0, 1, 2, 0, 0.5]),
-              "behavior": np.array(["FOLLOW_LANE", "FOLLOW_LANE", "TURN_LEFT", "TURN_LEFT", "TURN_LEFT", "STOP"])}
-    # after the first switch (t 1.0..2.0): errors 1, 4, 0 -> 4; the pre-switch 9 does not count
-    assert peak_error_after_switches(series) == 4.0
-    series["behavior"] = np.array(["FOLLOW_LANE"] * 6)
-    assert peak_error_after_switches(series) == 0.0
+def test_the_table_row_has_result_clean_and_the_error_after_the_launch(tmp_path):
+    # launch: 0 -> 1.0 m/s over rows 0-4 against a command of 1.0 (errors 1, 0.5625, 0.25, 0.0625, 0),
+    # then Follow Lane -> Turn Right at row 10 at 1.0 m/s against <= 1.2 m/s, commanded 0.5 (error 0.25)
+    speeds = [0.0, 0.25, 0.5, 0.75, 1.0] + [1.0] * 15
+    targets = [1.0] * 10 + [0.5] * 10
+    beh = ["FOLLOW_LANE"] * 10 + ["TURN_RIGHT"] * 10
+    r = load_run(_run(tmp_path / "b", "basic", True, speeds, targets, beh, departures=2))
+    row = table_row(r)
+    assert (row["result"], row["clean"], row["success"], row["departures"]) == ("success", False, True, 2)
+    assert row["mse_after_launch"] == pytest.approx(10 * 0.25 / 16)  # rows 4..19
+    assert row["launch_end_t"] == pytest.approx(0.08)
+    assert row["peak"] == pytest.approx(0.25) and row["breaking"] == 0
+    [switch] = r.switches
+    assert switch["to"] == "TURN_RIGHT" and switch["verdict"] == "ok" and switch["interface"] == TURN_RIGHT
 
 
 def test_report_has_table_sentences_and_embedded_images(tmp_path):
@@ -101,3 +121,78 @@ def test_report_escapes_run_values_and_shows_failures_and_route_requests(tmp_pat
     section = text[text.index("Route requests from the command centre"):].split("</table>")[0]
     assert "REJECTED GOAL_OFF_ROAD" in section and "(1.5, 2.0)" in section and "goal &lt;off&gt; the road" in section
     assert "<p class='missing'>(driven path: not in this run)</p>" in text  # no path.png in this folder
+
+
+def _preset(root, basic_ok: bool, basic_departures: int, interp_target: float, hybrid_time: float) -> list:
+    """A preset's five runs: Follow Lane -> Turn Right at row 50 (t = 1.0 s); basic enters it at
+    2.0 m/s (its interface: <= 1.2 m/s), the others at 1.0 m/s."""
+    n, beh = 100, ["FOLLOW_LANE"] * 50 + ["TURN_RIGHT"] * 50
+    return [
+        _run(root / "basic", "basic", basic_ok, [2.0] * n, [2.0] * 50 + [1.0] * 50, beh, 12.0, basic_departures, 0.08),
+        _run(root / "transition", "transition", True, [1.0] * n, [1.2] * n, beh, 14.0),
+        _run(root / "interpolation", "interpolation", True, [1.0] * n, [interp_target] * n, beh, 12.0),
+        _run(root / "hybrid", "hybrid", True, [1.0] * n, [1.1] * n, beh, hybrid_time),
+    ]
+
+
+def test_the_combined_report_sets_presets_side_by_side_against_the_paper(tmp_path):
+    robust = _preset(tmp_path / "robust", True, 0, 1.1, 16.25)  # basic clean; interpolation 0.01 < 0.04; hybrid slowest
+    paper = _preset(tmp_path / "paper", False, 0, 1.3, 11.0)  # basic failed; interpolation 0.09 > 0.04; hybrid fastest
+    out = write_combined_report({"robust": robust, "paper": paper}, tmp_path / "report.html")
+    data = json.loads((tmp_path / "report.json").read_text())
+    assert set(data["presets"]) == {"robust", "paper"} and data["paper"]["transition"]["mse"] == 14.9
+    runs = data["presets"]["paper"]["runs"]
+    assert runs["basic"]["result"] == "failed" and runs["basic"]["reason"] == "left the road"
+    assert runs["transition"]["time_s"] == 14.0 and runs["transition"]["mse"] == pytest.approx(0.04)
+    assert runs["transition"]["mse_after_launch"] is None  # never within 0.05 m/s of its command
+    [switch] = runs["basic"]["switches"]
+    assert (switch["from"], switch["to"], switch["speed"]) == ("FOLLOW_LANE", "TURN_RIGHT", 2.0)
+    assert switch["verdict"] == "speed 2.000 > 1.2 m/s; |lateral offset| 0.080 > 0.06 m"
+    assert switch["heading_error"] == 0.0 and switch["lateral_offset"] == 0.08 and switch["interface_ok"] is False
+    claims = {p: {c["claim"].split(" ")[0] + " " + c["claim"].split(" ")[1]: c
+                  for c in data["presets"][p]["vs_paper"]} for p in data["presets"]}
+    # robust: basic clean although handed the turn at 2.0 m/s: differs, with the measured mechanism
+    basic = claims["robust"]["basic fails"]
+    assert basic["agrees"] is False
+    assert "1 of 1 entries to a turn or crossing network outside its interface" in basic["text"]
+    assert "the fastest 2.00 m/s into TURN_RIGHT (its interface: speed <= 1.20 m/s)" in basic["text"]
+    assert "lateral peak up to 8.0 cm" in basic["text"]
+    assert claims["robust"]["interpolation's speed"]["agrees"] is True
+    assert claims["robust"]["hybrid is"]["agrees"] is True and "1.25x their mean" in claims["robust"]["hybrid is"]["text"]
+    # paper: basic failed after the switch (agrees); interpolation's error above transition's (differs)
+    assert claims["paper"]["basic fails"]["agrees"] is True
+    assert "FOLLOW_LANE -> TURN_RIGHT at 1.00 s: entry 2.00 m/s" in claims["paper"]["basic fails"]["text"]
+    mse = claims["paper"]["interpolation's speed"]
+    assert mse["agrees"] is False and "0.44x" in mse["text"] and "the largest spikes" in mse["text"]
+    assert claims["paper"]["hybrid is"]["agrees"] is False
+    assert data["presets"]["paper"]["summary"].startswith("paper: agrees with the paper that basic fails")
+    html = out.read_text()
+    assert "robust</th>" in html and "paper</th>" in html and "success; mean squared error 14.9" in html
+    assert "full-size" not in html and "1 m x 1 m mats" in html
+    assert html.count("data:image/png;base64,") == 2  # the squared error of each preset
+
+
+def test_the_report_command_makes_the_combined_report(tmp_path, capsys):
+    robust = _preset(tmp_path / "robust", True, 0, 1.1, 16.25)
+    _preset(tmp_path / "paper", True, 3, 1.1, 16.25)
+    out = tmp_path / "both" / "report.html"
+    # a preset by its run folders, or by the folder that holds them
+    assert main(["report", "--preset", f"robust={','.join(map(str, robust))}", "--preset",
+                 f"paper={tmp_path / 'paper'}", "-o", str(out)]) == 0
+    data = json.loads((out.parent / "report.json").read_text())
+    assert set(data["presets"]["paper"]["runs"]) == {"basic", "transition", "interpolation", "hybrid"}
+    assert data["presets"]["paper"]["runs"]["basic"]["result"] == "success"  # reached, 3 lane departures
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("args, says", [
+    (["--preset", "robust", "-o", "r.html"], "--preset 'robust': give NAME=DIR[,DIR...]"),
+    (["--preset", "robust=nowhere", "-o", "r.html"], "--preset robust: nowhere: neither a run folder nor"),
+    (["-o", "r.html"], "give run folders (one preset) or --preset"),
+])
+def test_bad_report_arguments_are_one_line_and_exit_2(tmp_path, args, says):
+    proc = subprocess.run([sys.executable, "-m", "bench", "report", *args], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
+    assert says in lines[0], lines

@@ -239,8 +239,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             break
     reports, no_report = [], ""
     if not expert and ran:
-        reports, no_report = _write_run_reports(ran, out, several, f"selector-bench: {first.layout.name} / {base.route}",
-                                                stopped is not None)
+        title = f"selector-bench: {first.layout.name} / {base.route}"
+        reports, no_report = _write_run_reports(ran, out, several, title, stopped is not None)
     if isinstance(stopped, KeyboardInterrupt):
         print(_interrupted_line(stopped, label, out, bool(ran), reports, no_report, expert), file=sys.stderr)
         return 130
@@ -278,11 +278,12 @@ def _write_run_reports(ran: dict[str | None, list[Path]], out: Path, several: bo
         for preset, folders in ran.items():
             path = folders[0].parent / "report.html"
             with writing(path):
-                written.append(write_report(folders, path, title=title + (f" ({preset})" if preset else ""),
-                                            preset=preset))
+                name = _preset_folder(preset) if preset else None
+                written.append(write_report(folders, path, title=title + (f" ({name})" if name else ""), preset=name))
         if several:
             with writing(out / "report.html"):
-                written.append(write_combined_report({p: f for p, f in ran.items()}, out / "report.html",
+                presets = {_preset_folder(p): f for p, f in ran.items()}
+                written.append(write_combined_report(presets, out / "report.html",
                                                      title=f"{title}: the presets against the paper"))
     except (OutputError, ReportError) as exc:
         if not stopped:

@@ -150,7 +150,8 @@ def _segments(behavior: np.ndarray, name: str) -> list[tuple[int, int]]:
 
 
 def stretch_closeup_figure(series: dict[str, np.ndarray], out: str | Path, title: str,
-                           first: str = "TURN_RIGHT", near: str = "CROSS_CROSSING", margin_s: float = 1.0) -> Path | None:
+                           first: str = "TURN_RIGHT", near: str = "CROSS_CROSSING",
+                           margin_s: float = 1.0) -> Path | None:
     """From `margin_s` before to `margin_s` after the first `first` stretch and the `near` stretch
     closest to it in time (the paper shows hybrid around Turn Right and a Cross Crossing). None if
     the run has no stretch of one of them."""

@@ -10,7 +10,7 @@ names and formats of the files live in one place:
 | `<layout>.xodr`, `route.json`, `route.png` | when the run is prepared | the map, the planned route, its picture |
 | `series.csv` | row by row during the drive | the time series (`bench.drive.metrics`) |
 | `summary.json`, `events.json` | first after the drive | the run's figures and what happened |
-| `switches.json` | after the drive, network runs | every behaviour switch, measured (`bench.drive.metrics.switch_metrics`) |
+| `switches.json` | after the drive, network runs | every behaviour switch, measured (`metrics.switch_metrics`) |
 | `route_requests.json` | after the drive | the command centre's requests and their answers |
 | `speed.png`, `path.png` | last | the figures |
 | `can.log` (`.asc`, `.blf`) | frame by frame, by the capture process | the bus |

@@ -84,12 +84,12 @@ def _entries_summary(switches: Sequence[Mapping]) -> str:
         return "no switch to a turn or crossing network"
     broken = [m for m in entries if m.get("interface_ok") is False]
     fastest = max(entries, key=lambda m: m["speed"])
-    grip = [m["grip_use"] for m in entries if m.get("grip_use") is not None]
-    lat = [m["peak_lateral_offset"] for m in entries if m.get("peak_lateral_offset") is not None]
+    grip = [m["grip_use"] for m in entries if m.get("grip_use") is not None] or [float("nan")]
+    lat = [m["peak_lateral_offset"] for m in entries if m.get("peak_lateral_offset") is not None] or [float("nan")]
     return (f"{len(broken)} of {len(entries)} entries to a turn or crossing network outside its interface, the "
             f"fastest {fastest['speed']:.2f} m/s into {fastest['to']} (its interface: speed <= "
             f"{_bound((fastest.get('interface') or {}).get('speed_max'), 'm/s')}); after them lateral peak up to "
-            f"{max(lat) * 100 if lat else float('nan'):.1f} cm, grip use up to {max(grip) if grip else float('nan'):.2f}")
+            f"{max(lat) * 100:.1f} cm, grip use up to {max(grip):.2f}")
 
 
 def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Mapping]]) -> list[dict]:
@@ -146,7 +146,8 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
                 text = "not comparable, " + " and ".join(r["strategy"] for r in failed) + " failed: " + text
             elif ratio <= 1:
                 peaks = {k: max((m for m in sw.get(k, []) if m.get("peak_sq_error") is not None),
-                                key=lambda m: m["peak_sq_error"], default=None) for k in ("transition", "interpolation")}
+                                key=lambda m: m["peak_sq_error"], default=None)
+                         for k in ("transition", "interpolation")}
                 text += "; the largest spikes: " + "; ".join(
                     f"{k} {m['peak_sq_error']:.3f} after {m['from']} -> {m['to']} at {m['t']:.2f} s"
                     for k, m in peaks.items() if m is not None)

@@ -30,7 +30,8 @@ def _cruise_series() -> dict[str, np.ndarray]:
     n = 200
     t = np.arange(n) * 0.05
     v = np.full(n, 2.0)
-    return {"t": t, "speed": v, "target_speed": v + 0.01, "behavior": np.array(["FOLLOW_LANE"] * 100 + ["TURN_RIGHT"] * 100),
+    return {"t": t, "speed": v, "target_speed": v + 0.01,
+            "behavior": np.array(["FOLLOW_LANE"] * 100 + ["TURN_RIGHT"] * 100),
             "steering": np.zeros(n), "steering_cmd": np.zeros(n), "blend": np.zeros(n)}
 
 

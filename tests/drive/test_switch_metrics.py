@@ -97,7 +97,8 @@ def test_every_switch_measured_by_hand():
     assert (entry.speed, entry.heading_error, entry.lateral_offset) == (1.0, 0.1, 0.08)
     assert entry.interface_ok is False and len(entry.violations) == 2
     assert entry.verdict == "speed 1.000 > 0.8 m/s; |lateral offset| 0.080 > 0.06 m"
-    assert entry.interface == {"speed_min": 0.0, "speed_max": 0.8, "heading_error_max": 0.25, "lateral_offset_max": 0.06}
+    assert entry.interface == {"speed_min": 0.0, "speed_max": 0.8, "heading_error_max": 0.25,
+                               "lateral_offset_max": 0.06}
     # window: rows 7-11, up to the next switch at 1.2 s (0.5 s < 1.5 s)
     assert entry.window_s == pytest.approx(0.5) and entry.in_control_s == pytest.approx(0.5)
     assert entry.peak_sq_error == pytest.approx(0.36)

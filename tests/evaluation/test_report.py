@@ -14,7 +14,8 @@ import pytest
 
 from bench.drive.metrics import TimeSeriesWriter
 from bench.cli.main import main
-from bench.evaluation.report import ReportError, comparison_sentence, load_run, table_row, write_combined_report, write_report
+from bench.evaluation.report import (ReportError, comparison_sentence, load_run, table_row, write_combined_report,
+                                     write_report)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -158,7 +159,8 @@ def test_the_combined_report_sets_presets_side_by_side_against_the_paper(tmp_pat
     assert "the fastest 2.00 m/s into TURN_RIGHT (its interface: speed <= 1.20 m/s)" in basic["text"]
     assert "lateral peak up to 8.0 cm" in basic["text"]
     assert claims["robust"]["interpolation's speed"]["agrees"] is True
-    assert claims["robust"]["hybrid is"]["agrees"] is True and "1.25x their mean" in claims["robust"]["hybrid is"]["text"]
+    hybrid = claims["robust"]["hybrid is"]
+    assert hybrid["agrees"] is True and "1.25x their mean" in hybrid["text"]
     # paper: basic failed after the switch (agrees); interpolation's error above transition's (differs)
     assert claims["paper"]["basic fails"]["agrees"] is True
     assert "FOLLOW_LANE -> TURN_RIGHT at 1.00 s: entry 2.00 m/s" in claims["paper"]["basic fails"]["text"]

@@ -6,7 +6,8 @@ Beyond the paper's single route. Each layout gets `routes` seeded random routes 
 on straight mats, reachable, at least `min_mats` mats apart along the lanes), written into a
 layout file of the campaign folder (`layouts/<name>.yaml`), so every run of the campaign is an
 ordinary `python -m bench run --layout layouts/<name>.yaml --route rN --strategy S` that anyone
-can repeat alone. Random layouts use generator seeds >= 10000: no training data came from them
+can repeat alone; `LAYOUT@ROUTE` (e.g. `paper@default`) takes the layout's own named route
+instead. Random layouts use generator seeds >= 10000: no training data came from them
 (bench/drive/record.py's hold-out rule).
 
 Runs go to worker processes (`--workers`, default the number of cores); each run starts its own
@@ -14,10 +15,12 @@ actuator-emulator and capture processes on its own bus (a fresh run id: its own 
 group and port, or vcan0 where the user chose it), so parallel runs never hear each other.
 Results: `results.csv` (a row per run, written as runs finish: an interrupted campaign keeps what
 it has, and gets the tables of those; `capture_complete` False marks a run whose CAN log is
-incomplete), `table.md` and `table.json` (per arm and layout: success rate with its 95 % Wilson
-interval, mean squared speed error, time, lateral offset). An *arm* is a strategy with settings:
+incomplete), `table.md` and `table.json` (per arm and layout: success and clean rates with their
+95 % Wilson intervals, mean squared speed error, time, lateral offset; clean = success without a
+lane departure, the summary's `clean` where it has one). An *arm* is a strategy with settings:
 the five strategies, plus ablations (`--ablations`): interpolation of speed and steering, and a
-sweep of the selector's Turn Distance against the training value.
+sweep of the selector's Turn Distance against the training value. `--regime-map` runs a grid of
+braking limit x Turn Distance per regime preset instead (bench/evaluation/regime_map.py).
 """
 
 from __future__ import annotations
@@ -124,32 +127,56 @@ class Task:
     out: str
     base: dict  # RunConfig values common to every run
 
+    def settings(self) -> dict:
+        """The run's RunConfig values."""
+        return {**self.base, **self.arm.settings, "layout": self.layout_file, "route": self.route,
+                "strategy": self.arm.strategy, "out": self.out}
 
-RESULT_FIELDS = ("layout", "route", "arm", "strategy", "success", "reason", "time_to_destination",
-                 "mean_squared_speed_error", "rms_lateral_offset", "max_lateral_offset", "lane_departures",
-                 "interface_violations", "switches", "compute_ms_mean", "capture_complete", "wall_s", "out", "error")
+
+# The regime knobs of a run (RunConfig fields), copied into its row so that a row says its cell.
+KNOB_FIELDS = ("regime", "ecu_max_decel", "turn_distance")
+RESULT_FIELDS = ("layout", "route", "arm", "strategy", *KNOB_FIELDS, "success", "clean", "result", "reason",
+                 "time_to_destination", "mean_squared_speed_error", "mse_after_launch", "rms_lateral_offset",
+                 "max_lateral_offset", "lane_departures", "interface_violations", "switches", "compute_ms_mean",
+                 "capture_complete", "wall_s", "out", "error")
+
+
+def truthy(value: Any) -> bool:
+    """A boolean of a row, as a worker returns it (bool) or results.csv holds it (text)."""
+    return str(value) in ("True", "true", "1")
+
+
+def is_clean(summary: dict) -> bool:
+    """Success without a lane departure: the summary's `clean` where it has one, else derived."""
+    if "clean" in summary:
+        return bool(summary["clean"])
+    return bool(summary.get("success")) and summary.get("lane_departures") == 0
 
 
 def run_task(task: Task) -> dict[str, Any]:
     """One run in a worker process (imports here: the worker builds its own world)."""
     from bench.drive.run import drive_configured, prepare
 
+    settings = task.settings()
     row: dict[str, Any] = {"layout": task.layout, "route": task.route, "arm": task.arm.name,
-                           "strategy": str(task.arm.strategy), "out": task.out, "error": ""}
+                           "strategy": str(task.arm.strategy), "out": task.out, "error": "",
+                           **{k: settings[k] for k in KNOB_FIELDS if k in settings}}
     t0 = time.perf_counter()
     try:
-        config = RunConfig(**{**task.base, **task.arm.settings, "layout": task.layout_file, "route": task.route,
-                              "strategy": task.arm.strategy, "out": task.out})
+        config = RunConfig(**settings)
         run = prepare(config)
         driven = drive_configured(config, run, log=lambda *a, **k: None)
         s = driven.summary  # what the run wrote into summary.json
-        row.update({k: s.get(k) for k in RESULT_FIELDS if k in s})
+        row.update({k: s[k] for k in RESULT_FIELDS if k in s and k not in ("layout", "route", *KNOB_FIELDS)})
+        row["clean"] = is_clean(s)
+        if not isinstance(row.get("result"), (str, type(None))):  # a structured verdict: one csv cell
+            row["result"] = json.dumps(row["result"], sort_keys=True)
         row["compute_ms_mean"] = (s.get("compute_ms_per_cycle") or {}).get("mean")
         row["capture_complete"] = (s.get("capture") or {}).get("complete")  # False: can.log holds only part of the run
     except KeyboardInterrupt:  # Ctrl-C reaches the workers too: the run wrote what it had; the campaign stops
-        row.update({"success": False, "reason": "interrupted", "error": "interrupted"})
+        row.update({"success": False, "clean": False, "reason": "interrupted", "error": "interrupted"})
     except Exception as exc:  # a broken run is a result too (and must not end the campaign)
-        row.update({"success": False, "reason": "error", "error": f"{type(exc).__name__}: {exc}"})
+        row.update({"success": False, "clean": False, "reason": "error", "error": f"{type(exc).__name__}: {exc}"})
     row["wall_s"] = round(time.perf_counter() - t0, 2)
     return row
 
@@ -165,61 +192,98 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def _mean(values: list) -> float | None:
+def mean(values: list) -> float | None:
     vals = [float(v) for v in values if v not in (None, "") and math.isfinite(float(v))]
     return sum(vals) / len(vals) if vals else None
 
 
+def rates(rows: list[dict]) -> dict:
+    """Success and clean counts of `rows`, their rates and 95 % Wilson intervals (None: no rows)."""
+    n = len(rows)
+    out: dict[str, Any] = {"runs": n}
+    for key in ("success", "clean"):
+        k = sum(1 for r in rows if truthy(r.get(key)))
+        lo, hi = wilson(k, n)
+        out.update({key: k, f"{key}_rate": k / n if n else None, f"{key}_ci95": [round(lo, 3), round(hi, 3)]})
+    return out
+
+
 def summarise_results(rows: list[dict]) -> list[dict]:
-    """Per arm and layout (and per arm over all layouts): success rate, interval and means."""
+    """Per arm and layout (and per arm over all layouts): success and clean rates, intervals, means."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
         groups.setdefault((r["arm"], r["layout"]), []).append(r)
         groups.setdefault((r["arm"], "all"), []).append(r)
     out = []
     for (arm, layout), rs in groups.items():
-        ok = [r for r in rs if str(r.get("success")) in ("True", "true", "1")]
-        lo, hi = wilson(len(ok), len(rs))
-        out.append({"arm": arm, "layout": layout, "runs": len(rs), "success": len(ok),
-                    "success_rate": len(ok) / len(rs), "ci95": [round(lo, 3), round(hi, 3)],
-                    "mse_speed": _mean([r.get("mean_squared_speed_error") for r in rs]),
-                    "time_s": _mean([r.get("time_to_destination") for r in ok]),
+        ok = [r for r in rs if truthy(r.get("success"))]
+        results: dict[str, int] = {}
+        for r in rs:
+            if r.get("result") not in (None, ""):
+                results[str(r["result"])] = results.get(str(r["result"]), 0) + 1
+        out.append({"arm": arm, "layout": layout, **rates(rs),
+                    "mse_speed": mean([r.get("mean_squared_speed_error") for r in rs]),
+                    "mse_after_launch": mean([r.get("mse_after_launch") for r in rs]),
+                    "time_s": mean([r.get("time_to_destination") for r in ok]),
                     "rms_lateral_cm": (lambda v: v * 100 if v is not None else None)(
-                        _mean([r.get("rms_lateral_offset") for r in rs])),
+                        mean([r.get("rms_lateral_offset") for r in rs])),
+                    "results": results,  # the summaries' `result` verdicts, counted (when they have one)
                     "errors": sum(1 for r in rs if r.get("error"))})
     return sorted(out, key=lambda g: (g["layout"] != "all", g["layout"], g["arm"]))
 
 
 def format_table(groups: list[dict]) -> str:
-    lines = ["| arm | layout | runs | success | 95 % interval | mean sq. speed error | time (s) | RMS lateral (cm) |",
-             "| --- | --- | ---: | ---: | --- | ---: | ---: | ---: |"]
+    lines = ["| arm | layout | runs | success | 95 % interval | clean | 95 % interval | mean sq. speed error | "
+             "time (s) | RMS lateral (cm) |",
+             "| --- | --- | ---: | ---: | --- | ---: | --- | ---: | ---: | ---: |"]
+    f = (lambda v, spec: "n/a" if v is None else format(v, spec))
+
+    def rate(g: dict, key: str) -> str:
+        lo, hi = g[f"{key}_ci95"]
+        return f"{g[f'{key}_rate'] * 100:.0f} % | {lo * 100:.0f}-{hi * 100:.0f} %"
+
     for g in groups:
-        f = (lambda v, spec: "n/a" if v is None else format(v, spec))
-        lines.append(f"| {g['arm']} | {g['layout']} | {g['runs']} | {g['success_rate'] * 100:.0f} % | "
-                     f"{g['ci95'][0] * 100:.0f}-{g['ci95'][1] * 100:.0f} % | {f(g['mse_speed'], '.4f')} | "
-                     f"{f(g['time_s'], '.2f')} | {f(g['rms_lateral_cm'], '.1f')} |")
+        lines.append(f"| {g['arm']} | {g['layout']} | {g['runs']} | {rate(g, 'success')} | {rate(g, 'clean')} | "
+                     f"{f(g['mse_speed'], '.4f')} | {f(g['time_s'], '.2f')} | {f(g['rms_lateral_cm'], '.1f')} |")
     return "\n".join(lines)
+
+
+def plan_tasks(out: Path, layouts: Sequence[str], routes: int, arms: Sequence[Arm], base: dict,
+               seed: int = 0) -> list[Task]:
+    """Every run of a campaign: per layout spec its routes (`routes` seeded ones written into
+    `out/layouts/`, or `LAYOUT@ROUTE[+ROUTE]`: the layout's own named routes), times every arm."""
+    (out / "layouts").mkdir(parents=True, exist_ok=True)
+    tasks: list[Task] = []
+    for spec in layouts:
+        spec, _, named = spec.partition("@")
+        if named:
+            layout = _base_layout(spec)
+            names = [r for r in named.split("+") if r]
+            missing = [r for r in names if r not in layout.routes]
+            if missing or not names:
+                raise ConfigError(f"layout {spec}: no route {', '.join(missing) or '(empty)'} "
+                                  f"(its routes: {', '.join(layout.routes) or 'none'})")
+            name, path = layout.name, spec  # a shipped name or a layout file: what RunConfig.layout takes
+        else:
+            text = campaign_layout(spec, routes, seed)
+            name = text.split("\n", 1)[0].split(":", 1)[1].strip()
+            path = str(out / "layouts" / f"{name}.yaml")
+            Path(path).write_text(text)
+            names = [f"r{r}" for r in range(routes)]
+        for route in names:
+            for arm in arms:
+                tasks.append(Task(path, name, route, arm, str(out / "runs" / name / route / _safe(arm.name)), base))
+    return tasks
 
 
 def run_campaign(out: str | Path, layouts: Sequence[str], routes: int, arms: Sequence[Arm], base: dict,
                  workers: int, seed: int = 0, progress: bool = True) -> tuple[list[dict], float]:
     out = Path(out)
-    (out / "layouts").mkdir(parents=True, exist_ok=True)
-    tasks: list[Task] = []
-    for spec in layouts:
-        text = campaign_layout(spec, routes, seed)
-        name = text.split("\n", 1)[0].split(":", 1)[1].strip()
-        path = out / "layouts" / f"{name}.yaml"
-        path.write_text(text)
-        for r in range(routes):
-            for arm in arms:
-                tasks.append(Task(str(path), name, f"r{r}", arm, str(out / "runs" / name / f"r{r}" / _safe(arm.name)),
-                                  base))
+    tasks = plan_tasks(out, layouts, routes, arms, base, seed)
     t0 = time.perf_counter()
     rows: list[dict] = []
-    results_csv = out / "results.csv"
     try:
-        _run_tasks(tasks, workers, progress, rows, results_csv)
+        run_tasks(tasks, workers, progress, rows, out / "results.csv", desc="campaign")
     finally:  # an interrupted campaign still gets the tables of the runs it has
         wall = time.perf_counter() - t0
         groups = summarise_results(rows)
@@ -231,21 +295,35 @@ def run_campaign(out: str | Path, layouts: Sequence[str], routes: int, arms: Seq
     return rows, wall
 
 
-def _run_tasks(tasks: list[Task], workers: int, progress: bool, rows: list[dict], results_csv: Path) -> None:
-    """The runs in worker processes; each row into `rows` and results.csv as its run finishes."""
-    with results_csv.open("w", newline="", buffering=1) as f:
+def run_tasks(tasks: list[Task], workers: int, progress: bool, rows: list[dict], results_csv: Path,
+              desc: str = "runs") -> None:
+    """The runs in worker processes (`workers` 0: one after the other in this process, for tests
+    and debugging); each row into `rows` and results.csv as its run finishes, a progress bar of
+    runs done, failed and errored, with its ETA."""
+    with results_csv.open("w", newline="", buffering=1) as f, \
+            tqdm(total=len(tasks), desc=desc, unit="run", disable=not progress) as bar:
         writer = csv.DictWriter(f, fieldnames=RESULT_FIELDS, extrasaction="ignore")
         writer.writeheader()
+
+        def finished(row: dict) -> None:
+            rows.append(row)
+            writer.writerow(row)
+            f.flush()
+            errors = sum(1 for r in rows if r.get("error"))
+            failed = sum(1 for r in rows if not truthy(r.get("success"))) - errors
+            bar.set_postfix({"failed": failed, "errors": errors}, refresh=False)
+            bar.update(1)
+
+        if workers == 0:
+            for task in tasks:
+                finished(run_task(task))
+                if rows[-1].get("error") == "interrupted":
+                    raise KeyboardInterrupt
+            return
         ctx = multiprocessing.get_context("spawn")  # a clean interpreter per worker: no inherited PyBullet state
-        with ctx.Pool(workers, maxtasksperchild=20) as pool, \
-                tqdm(total=len(tasks), desc="campaign", unit="run", disable=not progress) as bar:
+        with ctx.Pool(workers, maxtasksperchild=20) as pool:
             for row in pool.imap_unordered(run_task, tasks):
-                rows.append(row)
-                writer.writerow(row)
-                f.flush()
-                bar.update(1)
-                done = [r for r in rows if str(r.get("success")) == "True"]
-                bar.set_postfix(success=f"{len(done)}/{len(rows)}")
+                finished(row)
 
 
 def _number(text: str, name: str) -> float:
@@ -255,59 +333,113 @@ def _number(text: str, name: str) -> float:
         raise ConfigError(f"{name} must be a comma-separated list of numbers, got {text.strip()!r}") from None
 
 
+def numbers(text: str, name: str, allowed: str) -> list[float]:
+    """`--flag 1,2.5,3` as finite numbers inside `allowed`, else a ConfigError naming the flag."""
+    values = [finite_number(name, _number(k, name), allowed) for k in text.split(",") if k.strip()]
+    if not values:
+        raise ConfigError(f"{name} must be a comma-separated list of numbers, got {text!r}")
+    return values
+
+
+def check_settings(settings: dict) -> None:
+    """A run's RunConfig values, checked here once rather than failing in each worker."""
+    try:
+        RunConfig(**settings)
+    except TypeError as exc:  # a key RunConfig has no field for
+        raise ConfigError(f"this bench's RunConfig does not take these settings ({exc})") from None
+
+
+def weights_folder(settings: dict) -> Path:
+    """The weights runs with these settings load: their `weights`, else ("") the regime's
+    nets/weights/<regime name>."""
+    config = RunConfig(**settings)
+    if config.weights:
+        return Path(config.weights)
+    from bench.evaluation.regime_map import regime_facts
+
+    return Path("nets/weights") / regime_facts(getattr(config, "regime", "robust")).name
+
+
 def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in name)
 
 
 def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
+    from bench.evaluation.regime_map import add_regime_map_arguments
+
     p = OneLineErrorParser(prog=prog, description=__doc__.split("\n\n")[0] + " " + __doc__.split("\n\n")[2],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="build/eval", help="campaign folder (default build/eval)")
-    p.add_argument("--layouts", default=f"paper,city,random:{HOLDOUT_SEED_BASE + 1},random:{HOLDOUT_SEED_BASE + 2}",
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default=None, help="campaign folder (default build/eval; build/regime-map with "
+                                               "--regime-map)")
+    p.add_argument("--layouts", default=None,
                    help="comma-separated shipped layouts, layout files, or random:SEED (SEED >= 10000: held out "
-                        "from training)")
-    p.add_argument("--routes", type=int, default=25, help="seeded random routes per layout (default 25)")
+                        "from training), each with --routes seeded routes; LAYOUT@ROUTE takes the layout's own "
+                        f"route (default {','.join(CAMPAIGN_LAYOUTS)}; with --regime-map "
+                        "paper@default,random:10007)")
+    p.add_argument("--routes", type=int, default=None,
+                   help="seeded random routes per layout (default 25; 8 with --regime-map)")
     p.add_argument("--strategies", default=",".join(Strategy), help="comma-separated strategies (default all)")
+    p.add_argument("--regime", default=None, help="the runs' regime preset or YAML (default: RunConfig's)")
     p.add_argument("--ablations", action="store_true",
                    help="add speed+steering interpolation and a Turn Distance mismatch sweep")
     p.add_argument("--td-sweep", default="0.5,0.75,1.5,2.0",
                    help="with --ablations: the selector's Turn Distance as multiples of the training value "
                         "(default 0.5,0.75,1.5,2.0)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 2, help="parallel runs (default: cores)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 2,
+                   help="parallel runs (default: cores; 0: one after the other in this process)")
     p.add_argument("--seed", type=int, default=0, help="seed of the routes (default 0)")
     p.add_argument("--ecu", choices=(EcuKind.EMULATOR.value, EcuKind.INPROCESS.value), default=EcuKind.EMULATOR.value,
                    help="emulator (default): each run on its own bus with its own emulator process")
     p.add_argument("--time-limit", type=float, default=90.0, help="simulated seconds per run (default 90)")
-    p.add_argument("--weights", default="nets/weights", help="networks' weights folder")
+    p.add_argument("--weights", default=None, help="networks' weights folder (default: RunConfig's)")
+    add_regime_map_arguments(p)
     return p
+
+
+CAMPAIGN_LAYOUTS = ("paper", "city", f"random:{HOLDOUT_SEED_BASE + 1}", f"random:{HOLDOUT_SEED_BASE + 2}")
+
+
+def base_settings(args: argparse.Namespace) -> dict:
+    """The RunConfig values every run of the command line shares (only those it gave)."""
+    base = {"ecu": args.ecu, "time_limit": args.time_limit, "weights": args.weights, "regime": args.regime}
+    return {k: v for k, v in base.items() if v is not None}
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") -> int:
     args = build_parser(prog).parse_args(argv)
     strategies = [s for s in args.strategies.split(",") if s]
     bad = [s for s in strategies if s not in set(Strategy)]
-    if bad or args.routes < 1 or args.workers < 1:
-        print(f"eval: strategies must be among {', '.join(Strategy)}; --routes and --workers >= 1", file=sys.stderr)
+    if bad or not strategies or (args.routes is not None and args.routes < 1) or args.workers < 0:
+        print(f"eval: strategies must be among {', '.join(Strategy)}; --routes >= 1, --workers >= 0", file=sys.stderr)
         return 2
-    base = {"ecu": args.ecu, "time_limit": args.time_limit, "weights": args.weights}
-    try:  # every run's config, checked here once rather than failing in each worker
-        build_config(None, **base)
-        sweep = [finite_number("--td-sweep", _number(k, "--td-sweep"), "(0, 10]") for k in args.td_sweep.split(",")
-                 if k.strip()]
+    if args.regime_map:
+        from bench.evaluation.regime_map import main_from_args
+
+        return main_from_args(args, strategies)
+    args.routes = args.routes or 25
+    args.out = args.out or "build/eval"
+    base = base_settings(args)
+    try:
+        check_settings(base)
+        sweep = numbers(args.td_sweep, "--td-sweep", "(0, 10]")
     except ConfigError as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
     arms = default_arms(strategies)
     if args.ablations:
-        from nets.weights import read_manifest  # the training Turn Distance is the sweep's centre
+        from nets.weights import WeightsError, read_manifest  # the training Turn Distance is the sweep's centre
 
-        arms += ablation_arms(float(read_manifest(args.weights)["turn_distance"]), sweep)
+        try:
+            arms += ablation_arms(float(read_manifest(weights_folder(base))["turn_distance"]), sweep)
+        except (WeightsError, ConfigError) as exc:
+            print(f"eval: {exc}", file=sys.stderr)
+            return 2
     try:
         check_writable(args.out)  # before any worker starts
     except OutputError as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
-    layouts = [s for s in args.layouts.split(",") if s]
+    layouts = [s for s in (args.layouts or ",".join(CAMPAIGN_LAYOUTS)).split(",") if s]
     n = len(layouts) * args.routes * len(arms)
     print(f"campaign {n} runs: {len(layouts)} layouts x {args.routes} routes x {len(arms)} arms, "
           f"{args.workers} workers, ECU {args.ecu} -> {args.out}", flush=True)
@@ -321,9 +453,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
         return 130
     groups = summarise_results(rows)
     print(format_table(groups))
+    report_errors(rows, wall, args.workers, f"{args.out}/results.csv, table.md, table.json")
+    return 0
+
+
+def report_errors(rows: list[dict], wall: float, workers: int, where: str) -> None:
     errors = [r for r in rows if r.get("error")]
-    print(f"finished {len(rows)} runs in {wall / 60:.1f} min ({wall / len(rows):.2f} s per run on {args.workers} "
-          f"workers); {len(errors)} errors; results in {args.out}/results.csv, table.md, table.json")
+    print(f"finished {len(rows)} runs in {wall / 60:.1f} min ({wall / max(len(rows), 1):.2f} s per run on "
+          f"{max(workers, 1)} workers); {len(errors)} errors; results in {where}")
     for r in errors[:5]:
         print(f"  error {r['layout']}/{r['route']}/{r['arm']}: {r['error']}", file=sys.stderr)
-    return 0

@@ -7,8 +7,9 @@ import json
 
 import pytest
 
-from bench.evaluation.campaign import (Arm, ablation_arms, campaign_layout, format_table, run_campaign,
-                                       summarise_results, wilson)
+from bench.evaluation.campaign import (Arm, ablation_arms, campaign_layout, format_table, is_clean, plan_tasks,
+                                       run_campaign, summarise_results, wilson)
+from selector.config_checks import ConfigError
 from track_tiles.layout import parse_layout
 
 
@@ -32,18 +33,37 @@ def test_wilson_interval_known_values():
 
 
 def test_summaries_per_arm_and_layout():
-    rows = [{"arm": "basic", "layout": "a", "success": "True", "mean_squared_speed_error": 0.1,
+    rows = [{"arm": "basic", "layout": "a", "success": "True", "clean": "True", "mean_squared_speed_error": 0.1,
              "time_to_destination": 10.0, "rms_lateral_offset": 0.01, "error": ""},
-            {"arm": "basic", "layout": "a", "success": "False", "mean_squared_speed_error": 0.3,
+            {"arm": "basic", "layout": "a", "success": "False", "clean": "False", "mean_squared_speed_error": 0.3,
              "time_to_destination": None, "rms_lateral_offset": 0.03, "error": ""},
-            {"arm": "basic", "layout": "b", "success": True, "mean_squared_speed_error": 0.2,
-             "time_to_destination": 20.0, "rms_lateral_offset": 0.02, "error": ""}]
+            {"arm": "basic", "layout": "b", "success": True, "clean": False, "result": "success",
+             "mean_squared_speed_error": 0.2, "time_to_destination": 20.0, "rms_lateral_offset": 0.02, "error": ""}]
     groups = {(g["arm"], g["layout"]): g for g in summarise_results(rows)}
     a = groups[("basic", "a")]
-    assert (a["runs"], a["success"], a["success_rate"]) == (2, 1, 0.5)
+    assert (a["runs"], a["success"], a["success_rate"], a["clean"], a["clean_rate"]) == (2, 1, 0.5, 1, 0.5)
     assert a["mse_speed"] == pytest.approx(0.2) and a["time_s"] == 10.0  # time over successful runs only
-    assert groups[("basic", "all")]["runs"] == 3 and groups[("basic", "all")]["success"] == 2
-    assert "| basic | all | 3 | 67 % |" in format_table(list(groups.values()))
+    overall = groups[("basic", "all")]
+    assert (overall["runs"], overall["success"], overall["clean"]) == (3, 2, 1)
+    assert overall["success_ci95"] == [0.208, 0.939] and overall["clean_ci95"] == [0.061, 0.792]  # Wilson 2/3, 1/3
+    assert groups[("basic", "b")]["results"] == {"success": 1}
+    assert "| basic | all | 3 | 67 % | 21-94 % | 33 % | 6-79 % |" in format_table(list(groups.values()))
+
+
+def test_clean_is_the_summarys_or_success_without_lane_departure():
+    assert is_clean({"success": True, "lane_departures": 0}) is True
+    assert is_clean({"success": True, "lane_departures": 2}) is False
+    assert is_clean({"success": False, "lane_departures": 0}) is False
+    assert is_clean({"success": True, "lane_departures": 0, "clean": False}) is False  # the summary's word holds
+
+
+def test_named_routes_of_a_layout_and_seeded_ones_in_one_plan(tmp_path):
+    arms = [Arm("basic", "basic")]
+    tasks = plan_tasks(tmp_path, ["paper@default", "loop"], 2, arms, {})
+    assert [(t.layout, t.route) for t in tasks] == [("paper", "default"), ("loop", "r0"), ("loop", "r1")]
+    assert tasks[0].layout_file == "paper" and (tmp_path / "layouts" / "loop.yaml").is_file()
+    with pytest.raises(ConfigError, match="layout paper: no route nowhere"):
+        plan_tasks(tmp_path, ["paper@nowhere"], 2, arms, {})
 
 
 def test_ablation_arms_sweep_around_the_training_value():
@@ -61,10 +81,10 @@ def test_tiny_campaign_through_worker_processes(tmp_path):
                               progress=False)
     assert len(rows) == 2 and wall > 0
     assert all(r["error"] == "" for r in rows), rows
-    assert all(r["success"] is True for r in rows), rows
+    assert all(r["success"] is True and r["clean"] in (True, False) for r in rows), rows
     with (tmp_path / "results.csv").open() as f:
         assert len(list(csv.DictReader(f))) == 2
     table = json.loads((tmp_path / "table.json").read_text())
     overall = [g for g in table["groups"] if g["layout"] == "all"][0]
-    assert overall["success"] == 2
+    assert overall["success"] == 2 and overall["clean"] <= 2 and len(overall["clean_ci95"]) == 2
     assert (tmp_path / "runs" / "loop" / "r0" / "expert" / "series.csv").is_file()

@@ -37,7 +37,7 @@ RUN_FLAGS = ("layout", "route", "texture_px_per_m", "turn_max_radius", "time_lim
 # Commands with their own command line: name -> (module with main(argv, prog), help in `python -m bench --help`)
 DELEGATED = {
     "eval": ("bench.evaluation.campaign",
-             "the evaluation campaign: many routes, several layouts, every strategy, in parallel"),
+             "the evaluation campaign: many routes, several layouts, every strategy, in parallel (or --regime-map)"),
     "ecu-check": ("bench.ecu.conformance", "ECU conformance suite R1..R12 against any ECU on the bus"),
     "command-centre": ("bench.nodes.command_centre",
                        "send a running bench a new destination over the bus (RouteRequest) and print the answer"),

@@ -341,6 +341,15 @@ def numbers(text: str, name: str, allowed: str) -> list[float]:
     return values
 
 
+def check_flags(base: dict) -> None:
+    """The command line's RunConfig values, checked once before any worker starts; the error
+    names the flag."""
+    unknown = [k for k in base if k not in RunConfig.__dataclass_fields__]
+    if unknown:
+        raise ConfigError(f"--{unknown[0].replace('_', '-')}: this bench's runs have no `{unknown[0]}` setting")
+    build_config(None, **base)
+
+
 def check_settings(settings: dict) -> None:
     """A run's RunConfig values, checked here once rather than failing in each worker."""
     try:
@@ -420,7 +429,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
     args.out = args.out or "build/eval"
     base = base_settings(args)
     try:
-        check_settings(base)
+        check_flags(base)
         sweep = numbers(args.td_sweep, "--td-sweep", "(0, 10]")
     except ConfigError as exc:
         print(f"eval: {exc}", file=sys.stderr)

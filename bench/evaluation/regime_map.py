@@ -33,7 +33,7 @@ from selector.config_checks import ConfigError
 from selector.selector_config import Strategy, transition_distance
 from track_tiles.generator import HOLDOUT_SEED_BASE
 
-from bench.evaluation.campaign import (Arm, base_settings, check_settings, mean, numbers, plan_tasks, rates,
+from bench.evaluation.campaign import (Arm, base_settings, check_flags, check_settings, mean, numbers, plan_tasks, rates,
                                        report_errors, run_tasks, truthy)
 from bench.output import OutputError, check_writable
 
@@ -259,6 +259,7 @@ def main_from_args(args: argparse.Namespace, strategies: list[str]) -> int:
             raise ConfigError("--presets: give at least one regime preset")
         facts = {p: regime_facts(p, args.weights) for p in presets}
         base = base_settings(args)
+        check_flags(base)
         for arm in grid_arms(presets, braking, tds, strategies[:1]):
             check_settings({**base, **arm.settings, "strategy": arm.strategy})
         check_writable(out)  # before any worker starts

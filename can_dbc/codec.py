@@ -1,4 +1,6 @@
-"""Encode and decode the bench's CAN frames through the DBC (cantools), with the E2E counter and CRC.
+"""Encode and decode the bench's CAN frames through the DBC (cantools), with the E2E counter and CRC
+(AUTOSAR E2E Profile 11, data ID mode BOTH: `can_dbc.e2e`; its header where the DBC puts
+`<Message>_CRC` and `<Message>_Counter`).
 
 The DBC (`selector_bench.dbc` beside this file) is the single source of truth: frame IDs, signal
 layout, scaling, ranges, value tables, cycle times and E2E data IDs all come from it. No bit packing
@@ -86,11 +88,8 @@ class FaultFlag(enum.IntFlag):
     RANGE_ERROR = 8
 
 
-_STATUS_REASON = {
-    E2EStatus.REPEATED: RejectReason.REPEATED,
-    E2EStatus.WRONG_SEQUENCE: RejectReason.WRONG_SEQUENCE,
-    E2EStatus.ERROR: RejectReason.CRC_ERROR,
-}
+_STATUS_REASON = {E2EStatus.REPEATED: RejectReason.REPEATED, E2EStatus.WRONG_SEQUENCE: RejectReason.WRONG_SEQUENCE,
+                  E2EStatus.ERROR: RejectReason.CRC_ERROR}
 
 
 def reject_reason_for(status: E2EStatus) -> RejectReason | None:
@@ -99,8 +98,7 @@ def reject_reason_for(status: E2EStatus) -> RejectReason | None:
 
 
 class DbcError(Exception):
-    """The DBC could not be loaded or breaks the bench's rules; names the file and, where known,
-    the line."""
+    """The DBC could not be loaded or breaks the bench's rules; names the file and, where known, the line."""
 
     def __init__(self, path: Path | str, message: str, line: int | None = None) -> None:
         self.path = str(path)
@@ -167,10 +165,7 @@ def _attribute_value(db: cantools.database.can.Database, message: DbcMessage, at
     """A message attribute's value: the message's own, else the definition's default (KeyError if
     the DBC does not define the attribute)."""
     own = message.dbc.attributes.get(attr) if message.dbc else None
-    if own is not None:
-        return own.value
-    definition = db.dbc.attribute_definitions[attr]
-    return definition.default_value
+    return own.value if own is not None else db.dbc.attribute_definitions[attr].default_value
 
 
 class Codec:
@@ -311,9 +306,10 @@ class Codec:
                                  msg, crc_name)
             counter = msg.get_signal_by_name(counter_name)
             if (counter.length != 4 or counter.is_signed or counter.scale != 1 or counter.offset != 0
-                    or counter.minimum != 0 or counter.maximum != COUNTER_MODULUS - 1):
-                raise self._fail(f"{where}: {counter_name} must be an unsigned 4-bit signal with range [0|14]",
-                                 msg, counter_name)
+                    or counter.minimum != 0 or counter.maximum != COUNTER_MODULUS - 1 or counter.start != crc.start + 8):
+                raise self._fail(f"{where}: {counter_name} must be an unsigned 4-bit signal with range [0|14] in the "
+                                 f"low nibble of the byte after {crc_name} (start bit {crc.start + 8}: AUTOSAR E2E "
+                                 "Profile 11's header)", msg, counter_name)
             specs: dict[str, _SignalSpec] = {}
             for sig in msg.signals:
                 if sig.name in self._signals:
@@ -381,6 +377,9 @@ class Codec:
 
     def data_id(self, name: str) -> int:
         return self._spec(name).data_id
+
+    def e2e_header_byte(self, name: str) -> int:  # Profile 11's Offset: the CRC byte, then the counter nibble
+        return self._spec(name).crc_byte
 
     def max_delta_counter(self, name: str) -> int:
         return int(self.attribute(name, "E2EMaxDeltaCounter"))

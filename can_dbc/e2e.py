@@ -1,30 +1,26 @@
-"""End-to-end protection after the AUTOSAR E2E profile 1 idea: CRC-8 over a data ID and the payload,
-a 4-bit rolling counter, and the receiver's check and validity state machine.
+"""End-to-end protection of every frame: AUTOSAR E2E Profile 11, variant 11A (data ID mode BOTH),
+exactly; and the receiver's validity state machine, the bench's own.
 
-Sender side (the codec does this for every message, see `Codec.encode`):
+Sender side (the codec does this for every message, see `Codec.encode`), as E2E_P11Protect:
 
-- byte 0 of the frame is the CRC, the low nibble of byte 1 the counter (P01's default offsets:
-  CRCOffset 0, CounterOffset 8);
-- CRC-8 SAE J1850 (crccheck's `Crc8SaeJ1850`): polynomial 0x1D, init 0xFF, final XOR 0xFF, not
-  reflected (check value of ``b"123456789"`` is 0x4B), computed over the message's 16-bit data ID,
-  low byte then high byte (P01 DataIDMode BOTH), followed by every payload byte except the CRC
-  byte. The data ID is never sent: a frame that arrives under the wrong identifier, or that a node
-  put together for another message, fails the CRC;
-- the counter runs 0, 1, ..., 14, 0, ... (`next_counter`); 15 is never sent and a received 15 is
-  an ERROR (P01 reserves it as invalid; the DBC's Counter range is 0..14, so the codec already
-  refuses to encode it and rejects it as OUT_OF_RANGE on decode).
-
-Note on fidelity: a real AUTOSAR P01 stack chains ``Crc_CalculateCRC8`` calls so that the net CRC is
-poly 0x1D with effective start and final XOR 0x00. This bench uses the plain SAE J1850 parameters
-(init/XOR 0xFF) as its own contract; `crc8_sae_j1850` takes ``init``/``xor_out`` should a real ECU
-need the other variant.
+- the CRC sits in the byte of the DBC's `<Message>_CRC` signal (byte 0 on this bus: CRCOffset 0),
+  the counter in its `<Message>_Counter` (low nibble of byte 1: CounterOffset 8); DataLength 64;
+- the CRC is AUTOSAR's chain of `Crc_CalculateCRC8` (CRC-8 SAE J1850, poly 0x1D) over the data ID's
+  low byte (start value 0xFF, not the first call), its high byte, then every byte but the CRC byte,
+  XORed with 0xFF at the end. The XORs cancel: that is poly 0x1D with start 0x00 and no final XOR,
+  the catalogue's CRC-8/GSM-A (crccheck's `Crc8GsmA`, check value 0x37). Data ID mode BOTH: the
+  whole 16-bit data ID is in the CRC and never sent, so a frame under the wrong identifier, or
+  built for another message, fails the CRC;
+- the counter runs 0, 1, ..., 14, 0, ... from 0 (E2E_P11ProtectInit); 15 is invalid (the DBC's
+  counter range is 0..14: the codec refuses to encode it and rejects it as OUT_OF_RANGE).
 
 Receiver side, two small pure pieces (no clock, no I/O; the caller says when a cycle passed):
 
-- `E2EChecker.check(counter, crc_ok)` classifies each received frame against the last accepted
-  counter; `check_no_data()` reports a cycle in which nothing arrived;
-- `E2EValidity.update(status)` turns the statuses into "may this frame's data be used": only while
-  VALID, reached after `ok_to_valid` consecutive OK frames.
+- `E2EChecker.check(counter, crc_ok)` is E2E_P11Check's status of one received frame against the
+  last counter (E2E_P11CheckInit's 14 at first); `check_no_data()` is its NONEWDATA for a cycle in
+  which nothing arrived;
+- `E2EValidity.update(status)` turns the statuses into "may this frame's data be used": the bench's
+  own rules (not AUTOSAR's window-based E2E_SM; `can_dbc/README.md` says how they differ).
 
 `E2EReceiver` glues the two together for one message.
 """
@@ -36,36 +32,43 @@ import numbers
 from dataclasses import dataclass
 from typing import Iterable
 
-from crccheck.crc import Crc, Crc8SaeJ1850
+from crccheck.crc import Crc, Crc8GsmA, Crc8SaeJ1850
+
+PROFILE = "AUTOSAR E2E Profile 11"
+DATA_ID_MODE = "BOTH"  # variant 11A: the 16-bit data ID implicit, in the CRC only
+PROFILE_TEXT = f"{PROFILE}, data ID mode {DATA_ID_MODE} (variant 11A)"
 
 CRC8_POLY = 0x1D
-CRC8_INIT = 0xFF
+CRC8_INIT = 0xFF  # Crc_CalculateCRC8's start value (CRC-8 SAE J1850)
 CRC8_XOR_OUT = 0xFF
 COUNTER_MODULUS = 15  # counter values 0..14
+COUNTER_MAX = COUNTER_MODULUS - 1
 COUNTER_INVALID = 15
+RECEIVER_INITIAL_COUNTER = COUNTER_MAX  # E2E_P11CheckInit: Counter = 0xE, so a first counter 0 is OK
 
-
-#: crccheck's catalogue entry of these parameters (check value 0x4B); other init/XOR values get a
-#: generic CRC-8 of the same polynomial.
+#: crccheck's catalogue entries: the AUTOSAR CRC library's CRC-8 (SAE J1850, check value 0x4B), and
+#: the net CRC of Profile 11's chained calls (start 0x00, no final XOR: CRC-8/GSM-A, check 0x37).
 _CRC8 = Crc8SaeJ1850
+_P11_CRC = Crc8GsmA
 
 
 def crc8_sae_j1850(data: Iterable[int], init: int = CRC8_INIT, xor_out: int = CRC8_XOR_OUT) -> int:
-    """CRC-8 SAE J1850 (poly 0x1D, not reflected) of `data` (bytes or ints 0..255)."""
+    """CRC-8 SAE J1850 (poly 0x1D, not reflected) of `data` (bytes or ints 0..255): with the defaults
+    the AUTOSAR CRC library's first `Crc_CalculateCRC8` call. Not the E2E CRC: see `e2e_crc`."""
     if init == CRC8_INIT and xor_out == CRC8_XOR_OUT:
         return _CRC8.calc(data)
     return Crc(8, CRC8_POLY, initvalue=init, xor_output=xor_out).calc(data)
 
 
 def e2e_crc(data_id: int, payload: bytes, crc_byte: int = 0) -> int:
-    """The E2E CRC of a frame: over `data_id` (low byte, then high byte) and every byte of
-    `payload` except the one at index `crc_byte` (whatever that byte holds is ignored)."""
+    """The Profile 11 CRC of a frame (data ID mode BOTH): over `data_id` (low byte, then high byte)
+    and every byte of `payload` except the one at index `crc_byte` (whatever it holds is ignored)."""
     if not 0 <= data_id <= 0xFFFF:
         raise ValueError(f"data ID must be 0..0xFFFF, got {data_id!r}")
     if not 0 <= crc_byte < len(payload):
         raise ValueError(f"CRC byte index {crc_byte} outside a {len(payload)}-byte payload")
     covered = bytes((data_id & 0xFF, data_id >> 8)) + payload[:crc_byte] + payload[crc_byte + 1:]
-    return crc8_sae_j1850(covered)
+    return _P11_CRC.calc(covered)
 
 
 def next_counter(counter: int) -> int:
@@ -88,47 +91,47 @@ class RollingCounter:
 
 
 class E2EStatus(enum.IntEnum):
-    """Result of checking one reception cycle (after AUTOSAR's E2E_P01CheckStatusType)."""
+    """Status of one reception cycle: E2E_P11CheckStatusType (AUTOSAR's name after each; the values
+    here are the bench's, also in C and in no frame)."""
 
-    OK = 0  # CRC good, counter exactly one more than the last accepted one (or the first frame)
-    OK_SOME_LOST = 1  # CRC good, 1 < counter delta <= max_delta_counter: frames were lost, data is new
-    REPEATED = 2  # CRC good, same counter as the last accepted frame: no new data
-    WRONG_SEQUENCE = 3  # CRC good, counter jumped by more than max_delta_counter (or went back)
-    ERROR = 4  # CRC or data ID wrong, or counter 15 (invalid)
-    NO_DATA = 5  # nothing received in this cycle
+    OK = 0  # E2E_P11STATUS_OK: CRC good, counter one more than the last one
+    OK_SOME_LOST = 1  # _OKSOMELOST: CRC good, 1 < counter delta <= max_delta_counter: frames lost, data new
+    REPEATED = 2  # _REPEATED: CRC good, the same counter as the last frame: no new data
+    WRONG_SEQUENCE = 3  # _WRONGSEQUENCE: CRC good, counter delta > max_delta_counter (or it went back)
+    ERROR = 4  # _ERROR: CRC or data ID wrong, or counter 15 (invalid)
+    NO_DATA = 5  # _NONEWDATA: nothing received in this cycle
 
 
 class E2EChecker:
-    """Receiver-side counter and CRC check for one message (pure; state = last accepted counter).
+    """E2E_P11Check's counter handling for one message (pure; state = the last counter).
 
-    - The first good frame (after construction or `reset`) is OK: there is nothing to compare with
-      (P01 calls it INITIAL); `E2EValidity` still needs `ok_to_valid` consecutive OKs, so a first
-      frame alone never makes data usable.
+    - The state starts (and `reset` restarts it) at counter 14, E2E_P11CheckInit's: a sender that
+      starts at 0 gets OK at once; any other first counter is judged by its delta from 14 (14 is
+      REPEATED, a jump beyond max_delta_counter WRONG_SEQUENCE). `E2EValidity` needs `ok_to_valid`
+      consecutive fresh frames anyway, so a first frame alone never makes data usable.
     - delta = (counter - last) mod 15: 0 -> REPEATED; 1 -> OK; 2..max_delta_counter -> OK_SOME_LOST;
-      larger (including a counter that went back, e.g. delta 14) -> WRONG_SEQUENCE, and the checker
-      resynchronises on the received counter (as P01 does), so the next in-sequence frame is OK.
+      larger (including a counter that went back, e.g. delta 14) -> WRONG_SEQUENCE. Every frame with
+      a good CRC makes its counter the last one, so after a jump the next in-sequence frame is OK.
     - ERROR (bad CRC / data ID, or counter 15) and NO_DATA leave the state untouched: a corrupt
       frame's counter is not trusted.
     """
 
     def __init__(self, max_delta_counter: int = 1) -> None:
-        if not 1 <= max_delta_counter <= COUNTER_MODULUS - 1:
+        if not 1 <= max_delta_counter <= COUNTER_MAX:
             raise ValueError(f"max_delta_counter must be 1..14, got {max_delta_counter!r}")
         self.max_delta_counter = max_delta_counter
-        self.last_counter: int | None = None
+        self.reset()
 
     def reset(self) -> None:
-        self.last_counter = None
+        self.last_counter = RECEIVER_INITIAL_COUNTER
 
     def check(self, counter: int, crc_ok: bool) -> E2EStatus:
         if (not crc_ok or isinstance(counter, bool) or not isinstance(counter, numbers.Integral)
                 or not 0 <= counter < COUNTER_MODULUS):
             return E2EStatus.ERROR
         counter = int(counter)
-        last, self.last_counter = self.last_counter, counter
-        if last is None:
-            return E2EStatus.OK
-        delta = (counter - last) % COUNTER_MODULUS
+        delta = (counter - self.last_counter) % COUNTER_MODULUS
+        self.last_counter = counter
         if delta == 0:
             return E2EStatus.REPEATED
         if delta == 1:
@@ -155,7 +158,9 @@ _BAD = (E2EStatus.ERROR, E2EStatus.WRONG_SEQUENCE)
 class E2EValidity:
     """Validity state machine: `update(status)` returns True iff this frame's data may be used.
 
-    Rules (one `update` per received frame or per empty cycle):
+    The bench's own rules, stricter than AUTOSAR's E2E_SM (which counts OK and ERROR in a window and
+    ignores REPEATED, WRONG_SEQUENCE and NONEWDATA); its input is E2E_P11MapStatusToSM's view of
+    the statuses (OK_SOME_LOST is as good as OK). One `update` per received frame or empty cycle:
 
     - OK and OK_SOME_LOST are "fresh" frames. In INIT/INVALID they count towards `ok_to_valid`
       consecutive fresh frames, and the frame that completes the run makes the state VALID and is

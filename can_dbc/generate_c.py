@@ -9,7 +9,7 @@ writes into OUT:
 | --- | --- |
 | `selector_bench.h/.c` | cantools' `generate_c_source`: structs, pack/unpack, scaling (encode/decode) and range checks; with `--node ACTUATOR_ECU` pack only for what the ECU sends (ActuatorCommand, EcuStatus) and unpack only for what it receives (DriveCommand, VehicleState, EcuControl) |
 | `selector_bench_e2e_ids.h` | generated from the DBC's attributes: E2E data ID, max counter delta and watchdog cycles per message, and a lookup by frame ID |
-| `e2e.h/.c` | hand-written (copied from `can_dbc/c/`): CRC-8 SAE J1850 over the data ID and bytes 1..7, counter, receiver check, exactly as `can_dbc/e2e.py` |
+| `e2e.h/.c` | hand-written (copied from `can_dbc/c/`): AUTOSAR E2E Profile 11 (data ID mode BOTH): CRC over the data ID and bytes 1..7, counter, receiver check, exactly as `can_dbc/e2e.py` |
 
 cantools runs with `--use-round`: the Python codec rounds a physical value to the nearest raw
 step, cantools' C code by default truncates (1.2 m/s would be sent as 1.199 m/s). The one
@@ -110,6 +110,11 @@ def generate(out: str | Path = DEFAULT_OUT, dbc_path: str | Path = DEFAULT_DBC_P
              database_name: str | None = None) -> GeneratedC:
     """Write the C codec for `node` (None: every message both ways) into `out`."""
     codec = load_codec(dbc_path)  # the bench's rules first: DbcError names file and line
+    for message in codec.message_names():  # e2e.c takes the Profile 11 header at Offset 0
+        if codec.e2e_header_byte(message):
+            raise codec.dbc_error(f"message {message}: E2E header at byte {codec.e2e_header_byte(message)}; the C "
+                                  "helpers (can_dbc/c/e2e.c) take the CRC in byte 0 and the counter in the low "
+                                  "nibble of byte 1", message, signal=f"{message}_CRC")
     name = database_name or _database_name(codec)
     if node is not None and node not in {n.name for n in codec.db.nodes}:
         raise GenerateError(f"no node {node!r} in {codec.path.name} (nodes: "

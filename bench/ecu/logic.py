@@ -5,8 +5,9 @@ What a real actuator ECU on this bus must do, and what this one does:
   (unknown id, wrong DLC, CRC or data ID, repeated counter, counter jump, out-of-range value,
   undecodable); every check comes before any use of the frame, and a rejected frame changes
   nothing but what `REJECT_MAY_CHANGE` names (not the lockstep clock, not the measured state);
-- E2E-check DriveCommand (counter and CRC) and use its data only while the validity state
-  machine says VALID;
+- E2E-check every frame it takes (AUTOSAR E2E Profile 11: CRC over the data ID and payload,
+  counter, `can_dbc.e2e`) and use DriveCommand's data only while the validity state machine says
+  VALID;
 - count a frame under its own identifiers (ActuatorCommand, EcuStatus) that it did not send as
   ID_CONFLICT: another node uses them. Its own frames looped back by an interface are told apart
   by an exact match with one of its last ECHO_WINDOW frames sent (SocketCAN and the host-local bus
@@ -47,7 +48,7 @@ from .low_level import ActuatorLimits, LowLevelState, low_level_step
 
 # What a frame that fails a check may change, and why (everything else stays as it was):
 # - `rejects`, `fault_flags`: the diagnostics that report it (EcuStatus); they steer nothing;
-# - `_checkers[its message]`: AUTOSAR E2E's counter check resynchronises on a counter jump
+# - `_checkers[its message]`: Profile 11's counter check resynchronises on a counter jump
 #   (WRONG_SEQUENCE), so the next in-sequence frame is OK again;
 # - `_drive_validity`, `_drive_frame_seen` (DriveCommand only): every DriveCommand reception's
 #   status is an input of the E2E validity state machine (an ERROR or WRONG_SEQUENCE makes the data

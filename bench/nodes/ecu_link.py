@@ -110,7 +110,7 @@ class EcuFrameChecks:
     A frame under one of these identifiers is decoded through the DBC (DLC, CRC and data ID,
     ranges) and its counter checked by an `E2EChecker` per message (max delta from the DBC);
     only OK and OK_SOME_LOST pass. A rejected frame changes nothing but `rejects` (by reason) and,
-    for a counter jump, the checker, which resynchronises on it (AUTOSAR E2E P01); every frame of
+    for a counter jump, the checker, which resynchronises on it (AUTOSAR E2E Profile 11); every frame of
     the message must pass through `take`, also those nobody waits for, or the next is a jump."""
 
     MESSAGES = (dbc.ActuatorCommand, dbc.EcuStatus)

@@ -1,4 +1,4 @@
-/* E2E protection of the selector-bench bus: see e2e.h. Mirrors can_dbc/e2e.py. */
+/* E2E protection of the selector-bench bus, AUTOSAR E2E Profile 11: see e2e.h. Mirrors can_dbc/e2e.py. */
 #include "e2e.h"
 
 /* Feed bytes into a running CRC-8 (poly 0x1D, MSB first, not reflected; no init, no XOR). */
@@ -20,12 +20,15 @@ uint8_t e2e_crc8_sae_j1850(const uint8_t *data, size_t len, uint8_t init, uint8_
 
 uint8_t e2e_crc8(uint16_t data_id, const uint8_t *frame, size_t len)
 {
+    /* Profile 11 chains Crc_CalculateCRC8(.., start 0xFF, not the first call) over the data ID's
+     * low and high byte and the bytes after the CRC, then XORs 0xFF: each call's start XOR 0xFF
+     * undoes the previous call's final XOR 0xFF, so one register runs from 0x00, no final XOR. */
     const uint8_t id[2] = {(uint8_t)(data_id & 0xFFu), (uint8_t)(data_id >> 8)}; /* low byte first */
-    uint8_t crc = crc8_feed(E2E_CRC8_INIT, id, sizeof id);
+    uint8_t crc = crc8_feed(E2E_P11_CRC_START, id, sizeof id);
     if (len > E2E_CRC_BYTE + 1u) { /* bytes 1..len-1: everything but the CRC byte */
         crc = crc8_feed(crc, &frame[E2E_CRC_BYTE + 1u], len - (E2E_CRC_BYTE + 1u));
     }
-    return (uint8_t)(crc ^ E2E_CRC8_XOR_OUT);
+    return crc;
 }
 
 uint8_t e2e_next_counter(uint8_t counter)
@@ -46,8 +49,7 @@ int e2e_protect(uint8_t *frame, size_t len, uint16_t data_id, uint8_t counter)
 void e2e_checker_init(e2e_checker_t *checker, uint8_t max_delta_counter)
 {
     checker->max_delta_counter = max_delta_counter;
-    checker->last_counter = 0u;
-    checker->has_last = false;
+    checker->last_counter = E2E_CHECK_INITIAL_COUNTER;
 }
 
 e2e_status_t e2e_check_counter(e2e_checker_t *checker, uint8_t counter, bool crc_ok)
@@ -55,13 +57,8 @@ e2e_status_t e2e_check_counter(e2e_checker_t *checker, uint8_t counter, bool crc
     if (!crc_ok || counter >= E2E_COUNTER_MODULUS) {
         return E2E_STATUS_ERROR; /* a corrupt frame's counter is not trusted: state unchanged */
     }
-    bool first = !checker->has_last;
     uint8_t delta = (uint8_t)((counter + E2E_COUNTER_MODULUS - checker->last_counter) % E2E_COUNTER_MODULUS);
     checker->last_counter = counter;
-    checker->has_last = true;
-    if (first) {
-        return E2E_STATUS_OK;
-    }
     if (delta == 0u) {
         return E2E_STATUS_REPEATED;
     }

@@ -8,6 +8,7 @@ line on stdin and answers one line each (one subprocess for all of them):
     C DATA_ID HEX           e2e_crc8 (data ID, then bytes 1..)
     U FRAME_ID HEX          unpack: raw values | physical values | in range, every signal in DBC order
     P FRAME_ID COUNTER V..  encode the physical payload values, pack, e2e_protect: the frame in hex
+    R DATA_ID COUNTER HEX   e2e_protect of a frame: the frame in hex
     K MAX_DELTA             e2e_checker_init
     E DATA_ID HEX           e2e_check of a frame
     N COUNTER CRC_OK        e2e_check_counter
@@ -15,7 +16,9 @@ line on stdin and answers one line each (one subprocess for all of them):
 Two builds: the ECU node's (what `make ecu-c` writes: unpack for what it receives, pack for what
 it sends) and the one with every message both ways (--all-nodes). Every frame the C side packs
 must be byte for byte the Python codec's (CRC and counter included), every frame the Python codec
-packs must unpack in C to the same raw and physical values.
+packs must unpack in C to the same raw and physical values. The E2E helpers are also checked against
+autosar-e2e (an independent AUTOSAR E2E Profile 11, data ID mode BOTH): the CRC and frame
+e2e_protect writes, and e2e_check's ERROR exactly where autosar-e2e's check fails.
 """
 
 from __future__ import annotations
@@ -25,15 +28,17 @@ import random
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import can
+import e2e  # autosar-e2e
 import pytest
 from cantools.database.can.c_source import camel_to_snake_case
 
 from can_dbc import generate_c
 from can_dbc.codec import Codec, RejectReason
-from can_dbc.e2e import E2EChecker, crc8_sae_j1850, e2e_crc
+from can_dbc.e2e import E2EChecker, E2EStatus, crc8_sae_j1850, e2e_crc
 
 CODEC = Codec()
 DB = "selector_bench"
@@ -134,6 +139,11 @@ def _harness_source(node: str | None) -> str:
         *pack_cases,
         "            default: printf(\"NONE\\n\");",
         "            } break; }",
+        "        case 'R': n = get_hex(tok[3], d, sizeof d);",
+        "            if (e2e_protect(d, n, (uint16_t)strtoul(tok[1], NULL, 0), (uint8_t)strtoul(tok[2], NULL, 0)) != 0)",
+        "                printf(\"ERR protect\\n\");",
+        "            else put_hex(d, n);",
+        "            break;",
         "        case 'K': e2e_checker_init(&checker, (uint8_t)strtoul(tok[1], NULL, 0)); printf(\"OK\\n\"); break;",
         "        case 'E': n = get_hex(tok[2], d, sizeof d);",
         "            printf(\"%d\\n\", (int)e2e_check(&checker, (uint16_t)strtoul(tok[1], NULL, 0), d, n)); break;",
@@ -289,6 +299,30 @@ def test_crc_in_c_equals_crc_in_python(ecu_build):
     assert [int(v, 16) for v in ecu_build.run(commands)] == expected
 
 
+def _autosar_check(data_id: int, frame: bytes) -> bool:
+    return e2e.p11.e2e_p11_check(bytearray(frame), data_id, data_id_mode=e2e.p11.E2E_P11_DATAID_BOTH)
+
+
+def test_e2e_helpers_in_c_agree_with_autosar_e2e_and_python(ecu_build):
+    """3,000 random frames and data IDs (the DBC's among them): e2e_protect writes the counter and
+    CRC exactly where and as autosar-e2e's e2e_p11_protect does, the CRC is e2e_crc's, and
+    autosar-e2e's check accepts the frame; counters 15 and short frames are refused."""
+    rng = random.Random(13)
+    commands, expected = [], []
+    for _ in range(3000):
+        data_id = rng.choice([rng.randrange(0x10000), *(CODEC.data_id(n) for n in CODEC.message_names())])
+        frame, counter = bytes(rng.randrange(256) for _ in range(8)), rng.randrange(15)
+        theirs = bytearray(frame)
+        theirs[1] = theirs[1] & 0xF0 | counter
+        e2e.p11.e2e_p11_protect(theirs, data_id, data_id_mode=e2e.p11.E2E_P11_DATAID_BOTH, increment_counter=False)
+        assert theirs[0] == e2e_crc(data_id, bytes(theirs), 0) and _autosar_check(data_id, bytes(theirs))
+        commands.append(f"R 0x{data_id:04X} {counter} {frame.hex()}")
+        expected.append(bytes(theirs).hex().upper())
+    commands += ["R 0x5B01 15 " + bytes(8).hex(), "R 0x5B01 0 " + bytes(7).hex()]
+    expected += ["ERR protect", "ERR protect"]
+    assert ecu_build.run(commands) == expected
+
+
 def _drive_frame(counter: int, rng: random.Random) -> bytes:
     return bytes(CODEC.encode("DriveCommand", _random_signals(rng, "DriveCommand", True), counter).data)
 
@@ -296,7 +330,8 @@ def _drive_frame(counter: int, rng: random.Random) -> bytes:
 def test_e2e_check_in_c_equals_the_python_checker(ecu_build):
     """Random frame sequences (in order, repeated, jumps, back, corrupted, counter 15, short)
     through e2e_check, and random counter/crc_ok pairs through e2e_check_counter, for random
-    max deltas: the same status, one by one, as can_dbc.e2e.E2EChecker."""
+    max deltas: the same status, one by one, as can_dbc.e2e.E2EChecker (both from
+    E2E_P11CheckInit's counter 14), and ERROR where autosar-e2e's check fails."""
     rng = random.Random(5)
     data_id = CODEC.data_id("DriveCommand")
     commands, expected = [], []
@@ -319,7 +354,10 @@ def test_e2e_check_in_c_equals_the_python_checker(ecu_build):
                 frame = frame[:rng.randint(1, 7)]  # short: ERROR, state unchanged
             frame = bytes(frame)
             ok = len(frame) == 8 and frame[0] == e2e_crc(data_id, frame, 0)
-            expected.append(str(int(py.check(frame[1] & 0x0F if len(frame) > 1 else 0, ok))))
+            status = py.check(frame[1] & 0x0F if len(frame) > 1 else 0, ok)
+            if len(frame) == 8:  # ERROR exactly where autosar-e2e's check fails (bad CRC or counter 15)
+                assert (status is E2EStatus.ERROR) == (not _autosar_check(data_id, frame)), frame.hex()
+            expected.append(str(int(status)))
             commands.append(f"E 0x{data_id:04X} {frame.hex()}")
         for _ in range(40):
             c, ok = rng.randrange(16), rng.random() < 0.9
@@ -348,6 +386,27 @@ def test_bad_input_exits_2(tmp_path, capsys):
     assert generate_c.main(["--out", str(tmp_path / "o"), "--node", "NOBODY"]) == 2
     err = capsys.readouterr().err
     assert "bad.dbc" in err and "NOBODY" in err
+
+
+def test_an_e2e_header_the_c_helpers_do_not_take_is_refused(tmp_path):
+    """The DBC says where CRC and counter sit; e2e.c takes them in bytes 0 and 1 only: a DBC with
+    the header elsewhere (which the Python codec takes) stops `make ecu-c` with one line, exit 2."""
+    from can_dbc.codec import DEFAULT_DBC_PATH
+
+    text = DEFAULT_DBC_PATH.read_text()
+    for old, new in ((" SG_ EcuControl_CRC : 0|8@1+", " SG_ EcuControl_CRC : 16|8@1+"),
+                     (" SG_ EcuControl_Counter : 8|4@1+", " SG_ EcuControl_Counter : 24|4@1+")):
+        assert old in text
+        text = text.replace(old, new)
+    moved = tmp_path / "moved.dbc"
+    moved.write_text(text)
+    assert Codec(moved).e2e_header_byte("EcuControl") == 2
+    line = text[:text.index(" SG_ EcuControl_CRC :")].count("\n") + 1
+    done = subprocess.run([sys.executable, "-m", "can_dbc.generate_c", "--out", str(tmp_path / "o"), "--dbc",
+                           str(moved)], capture_output=True, text=True, cwd=Path(__file__).resolve().parents[2])
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert len(done.stderr.splitlines()) == 1 and f"moved.dbc:{line}:" in done.stderr
+    assert "EcuControl: E2E header at byte 2" in done.stderr
 
 
 def test_every_reject_reason_has_its_c_constant(ecu_build):

@@ -256,7 +256,8 @@ def test_known_frame_drive_command(codec):
                                         "Blend": 1.0}, counter=3)
     payload = bytes([0x13, 0xB0, 0x04, 0x90, 0xE8, 0xC8, 0x00])  # counter 3 | TURN_LEFT<<4, 1200, -6000, 200
     assert msg.data[1:] == payload
-    assert msg.data[0] == crc8_sae_j1850(bytes([0x01, 0x5B]) + payload)
+    # Profile 11: CRC-8 SAE J1850's polynomial from 0x00, no final XOR, over data ID 0x5B01 (low byte first)
+    assert msg.data[0] == crc8_sae_j1850(bytes([0x01, 0x5B]) + payload, init=0x00, xor_out=0x00) == 0x03
     assert msg.arbitration_id == 0x100 and not msg.is_extended_id and msg.dlc == 8
     assert not msg.is_fd and not msg.is_remote_frame
 
@@ -596,6 +597,7 @@ def test_overlapping_signals_name_the_message_line(tmp_path):
     ("Blend : 48|8@1+ (0.005,0) [0|1]", "Blend : 48|8@1+ (0.005,0) [0|0.9993]", "whole number of steps"),
     ("Blend : 48|8@1+", "Blend : 48|8@0+", "little-endian"),
     (" SG_ EcuControl_CRC :", " SG_ EcuControl_Crc :", "EcuControl_CRC is missing"),
+    ("EcuControl_Counter : 8|4@1+", "EcuControl_Counter : 16|4@1+", "low nibble of the byte after EcuControl_CRC"),
 ])
 def test_rule_breaking_dbc_is_a_dbc_error(tmp_path, old, new, why):
     path, _ = write_variant(tmp_path, old, new)

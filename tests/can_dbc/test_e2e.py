@@ -1,5 +1,8 @@
-"""E2E protection: CRC-8 SAE J1850 known answers, data ID in the CRC, rolling counter, the receiver's
-E2EChecker (every status, counter wrap 14 -> 0) and the E2EValidity state machine (every transition)."""
+"""E2E protection (AUTOSAR E2E Profile 11, data ID mode BOTH): CRC-8 SAE J1850 known answers, the
+Profile 11 CRC as AUTOSAR's chained calls, data ID in the CRC, rolling counter, the receiver's
+E2EChecker (every status from E2E_P11CheckInit's counter 14 on, counter wrap 14 -> 0) and the
+E2EValidity state machine (every transition). `test_e2e_autosar.py` checks all of it against an
+independent implementation (autosar-e2e)."""
 
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ from can_dbc.e2e import (
     E2EStatus,
     E2EValidity,
     E2EValidityState,
+    RECEIVER_INITIAL_COUNTER,
     crc8_sae_j1850,
     e2e_crc,
     next_counter,
@@ -26,7 +30,7 @@ V = E2EValidityState
 # ---------------------------------------------------------------------------------- CRC
 
 # Check values of CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xorout 0xFF): the catalogue check value and
-# the example table of the AUTOSAR CRC library specification for Crc_CalculateCRC8.
+# the example table of the AUTOSAR CRC library specification for Crc_CalculateCRC8 (first call).
 KNOWN_ANSWERS = [
     (b"123456789", 0x4B),
     (bytes.fromhex("00000000"), 0x59),
@@ -66,19 +70,36 @@ def test_crc8_equals_the_former_table_implementation(data, init, xor_out):
     assert crc8_sae_j1850(data, init=init, xor_out=xor_out) == _crc8_table_reference(data, init, xor_out)
 
 
-# Frames of a `make bench-run` before the CRC came from crccheck (basic strategy's can.log, first
-# frames and mid-run): their CRC bytes must come out the same.
+def crc_calculate_crc8(data: bytes, start_value: int, first_call: bool) -> int:
+    """AUTOSAR's Crc_CalculateCRC8 (SWS CRC library): the first call starts at 0xFF, a later one
+    at start_value XOR 0xFF (undoing the previous call's final XOR); each ends XOR 0xFF."""
+    return crc8_sae_j1850(data, init=0xFF if first_call else start_value ^ 0xFF)
+
+
+def p11_crc_as_specified(data_id: int, frame: bytes, crc_byte: int = 0) -> int:
+    """E2E_P11Protect's CRC, data ID mode BOTH, step by step as the specification writes it."""
+    crc = crc_calculate_crc8(bytes([data_id & 0xFF]), 0xFF, False)
+    crc = crc_calculate_crc8(bytes([data_id >> 8]), crc, False)
+    if crc_byte > 0:
+        crc = crc_calculate_crc8(frame[:crc_byte], crc, False)
+    if crc_byte + 1 < len(frame):
+        crc = crc_calculate_crc8(frame[crc_byte + 1:], crc, False)
+    return crc ^ 0xFF
+
+
+# Frames of a `make bench-run` under Profile 11 (expert pilot, can.log, first frames and mid-run):
+# their CRC bytes must come out the same.
 RECORDED_FRAMES = [
-    ("DriveCommand", "0D00D00764010000"),
-    ("DriveCommand", "6A01D00758FB0000"),
-    ("VehicleState", "B611000000000000"),
-    ("VehicleState", "C260157D6C7AB51D"),
-    ("ActuatorCommand", "2C01010000000000"),
-    ("ActuatorCommand", "FD1056D00758FB00"),
-    ("EcuStatus", "9F11000100000000"),
-    ("EcuStatus", "1A16000600000000"),
-    ("RouteStatus", "0C100000B3070500"),
-    ("RouteStatus", "FB170000D3000100"),
+    ("DriveCommand", "D8003C0100000000"),
+    ("DriveCommand", "7A1AE8033B0A0000"),
+    ("VehicleState", "2E00000000000000"),
+    ("VehicleState", "97859C3E1E86F404"),
+    ("ActuatorCommand", "4B00000000000000"),
+    ("ActuatorCommand", "E615C8E8033B0A00"),
+    ("EcuStatus", "6D00000000000000"),
+    ("EcuStatus", "5515000400000000"),
+    ("RouteStatus", "70100000B3070500"),
+    ("RouteStatus", "8F170000EE060500"),
 ]
 
 
@@ -90,22 +111,30 @@ def test_recorded_frames_keep_their_crc(name, data):
     assert e2e_crc(Codec().data_id(name), payload) == payload[0]
 
 
-def test_crc8_other_parameters():
-    # P01's effective parameters (start 0x00, xor 0x00) are reachable for a real ECU that needs them
-    assert crc8_sae_j1850(b"123456789", init=0x00, xor_out=0x00) != 0x4B
-    assert crc8_sae_j1850(b"\x00", init=0x00, xor_out=0x00) == 0x00
+def test_p11_crc_is_start_0_no_xor_over_data_id_then_payload():
+    """The chained calls' XORs cancel: one CRC-8 (poly 0x1D) register from 0x00, no final XOR
+    (CRC-8/GSM-A, check value 0x37), over data ID low byte, high byte, then the bytes but the CRC."""
+    assert crc8_sae_j1850(b"123456789", init=0x00, xor_out=0x00) == 0x37
+    assert e2e_crc(0x3231, bytes([0xAA]) + b"3456789") == 0x37  # data ID bytes "1", "2", then "3".."9"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(min_size=2, max_size=16), st.integers(0, 0xFFFF), st.data())
+def test_e2e_crc_is_the_specified_chain_of_crc_calculate_crc8(frame, data_id, data):
+    crc_byte = data.draw(st.integers(0, len(frame) - 1))
+    assert e2e_crc(data_id, frame, crc_byte) == p11_crc_as_specified(data_id, frame, crc_byte)
 
 
 def test_e2e_crc_covers_data_id_low_then_high_and_skips_crc_byte():
     payload = bytes([0xAA, 0x13, 0xB0, 0x04, 0x90, 0xE8, 0xC8, 0x00])
-    expected = crc8_sae_j1850(bytes([0x01, 0x5B]) + payload[1:])
+    expected = crc8_sae_j1850(bytes([0x01, 0x5B]) + payload[1:], init=0x00, xor_out=0x00)
     assert e2e_crc(0x5B01, payload) == expected
     # byte order of the data ID matters (low byte first)
     assert e2e_crc(0x015B, payload) != expected
     # whatever the CRC byte holds is not covered
     assert e2e_crc(0x5B01, bytes([0x00]) + payload[1:]) == expected
     # another CRC position
-    assert e2e_crc(0x5B01, payload, crc_byte=7) == crc8_sae_j1850(bytes([0x01, 0x5B]) + payload[:7])
+    assert e2e_crc(0x5B01, payload, crc_byte=7) == crc8_sae_j1850(bytes([0x01, 0x5B]) + payload[:7], 0, 0)
 
 
 def test_e2e_crc_argument_checks():
@@ -153,33 +182,37 @@ def expected_status(last: int, counter: int, max_delta: int) -> E2EStatus:
     return S.OK_SOME_LOST if delta <= max_delta else S.WRONG_SEQUENCE
 
 
-def test_first_frame_is_ok_whatever_its_counter():
-    for c in range(15):
-        assert E2EChecker().check(c, True) is S.OK
+def test_checker_starts_at_counter_14_as_e2e_p11checkinit():
+    """The first frame is judged against 14: a sender starting at 0 is OK at once, 14 is a repeat,
+    and whatever else by its delta (OK_SOME_LOST within max_delta_counter, else WRONG_SEQUENCE)."""
+    assert RECEIVER_INITIAL_COUNTER == 14 and E2EChecker().last_counter == 14
+    for max_delta in (1, 2, 14):
+        got = [E2EChecker(max_delta).check(c, True) for c in range(15)]
+        assert got == [expected_status(14, c, max_delta) for c in range(15)]
+    assert [E2EChecker(1).check(c, True) for c in (0, 1, 14)] == [S.OK, S.WRONG_SEQUENCE, S.REPEATED]
+    assert [E2EChecker(3).check(c, True) for c in (0, 1, 2, 3)] == [S.OK, S.OK_SOME_LOST, S.OK_SOME_LOST,
+                                                                   S.WRONG_SEQUENCE]
 
 
 @pytest.mark.parametrize("max_delta", [1, 2, 3, 14])
 def test_checker_every_counter_pair(max_delta):
-    """Exhaustive: every last accepted counter x every received counter, including the wrap."""
+    """Exhaustive: every last counter x every received counter, including the wrap."""
     for last, counter in itertools.product(range(15), range(15)):
         checker = E2EChecker(max_delta)
-        assert checker.check(last, True) is S.OK
+        assert checker.check(last, True) is expected_status(14, last, max_delta)
+        assert checker.last_counter == last  # every good CRC's counter is the last one, whatever its status
         got = checker.check(counter, True)
         assert got is expected_status(last, counter, max_delta), (last, counter, max_delta)
-        if got is not S.REPEATED:
-            assert checker.last_counter == counter  # accepted or resynchronised
+        assert checker.last_counter == counter  # accepted, repeated or resynchronised
 
 
 def test_counter_wrap_14_to_0_is_ok():
     checker = E2EChecker()
-    assert checker.check(13, True) is S.OK
-    assert checker.check(14, True) is S.OK
-    assert checker.check(0, True) is S.OK
-    assert checker.check(1, True) is S.OK
+    assert [checker.check(c, True) for c in [*range(15), 0, 1]] == [S.OK] * 17
 
 
 def test_long_in_sequence_run_is_all_ok():
-    checker, c = E2EChecker(), 7
+    checker, c = E2EChecker(), 0
     for _ in range(100):
         assert checker.check(c, True) is S.OK
         c = next_counter(c)
@@ -187,7 +220,7 @@ def test_long_in_sequence_run_is_all_ok():
 
 def test_lost_frames_within_and_beyond_max_delta():
     checker = E2EChecker(max_delta_counter=2)
-    checker.check(13, True)
+    checker.last_counter = 13
     assert checker.check(0, True) is S.OK_SOME_LOST  # 14 lost, across the wrap
     assert checker.check(3, True) is S.WRONG_SEQUENCE  # 1 and 2 lost: delta 3 > 2
     assert checker.check(4, True) is S.OK  # resynchronised on 3
@@ -221,18 +254,21 @@ def test_error_and_no_data_keep_state():
 @pytest.mark.parametrize("counter", [15, -1, 16, 1.0, True, None, "3"])
 def test_invalid_counter_is_error(counter):
     checker = E2EChecker()
-    checker.check(14, True)
+    checker.check(13, True)
     assert checker.check(counter, True) is S.ERROR
-    assert checker.last_counter == 14
+    assert checker.last_counter == 13
 
 
 def test_crc_error_on_first_frame_and_reset():
     checker = E2EChecker()
     assert checker.check(3, False) is S.ERROR
-    assert checker.last_counter is None
+    assert checker.last_counter == 14  # untouched
     checker.check(3, True)
     checker.reset()
-    assert checker.check(9, True) is S.OK  # anything is first again
+    assert checker.last_counter == 14
+    assert checker.check(0, True) is S.OK  # judged from 14 again
+    checker.reset()
+    assert checker.check(9, True) is S.WRONG_SEQUENCE
 
 
 @pytest.mark.parametrize("bad", [0, 15, -1])
@@ -367,12 +403,13 @@ def test_validity_invariants(statuses, ok_to_valid, max_no_new):
 
 def test_receiver_sequence():
     rx = E2EReceiver(max_delta_counter=1, ok_to_valid=2, max_no_new_data=1)
+    rx.checker.last_counter = 12  # as if 12 had come before
     events = [(13, True), (14, True), (0, True), (0, True), None, (1, True), (3, True),
               (4, True), (5, False), (6, True), (7, True), None, None, (8, True), (9, True)]
     trace = [(r.status.name, r.usable) for r in
              (rx.on_no_data() if e is None else rx.on_frame(*e) for e in events)]
     assert trace == [
-        ("OK", False), ("OK", True),  # first frame, then VALID on the second OK
+        ("OK", False), ("OK", True),  # first fresh frame, then VALID on the second OK
         ("OK", True),  # 14 -> 0 wrap
         ("REPEATED", False),  # 1 cycle without new data: tolerated, still VALID
         ("NO_DATA", False),  # the 2nd in a row: > max_no_new_data=1 -> INVALID
@@ -387,7 +424,7 @@ def test_receiver_sequence():
     ]
     assert rx.validity.state is V.VALID
     rx.reset()
-    assert rx.validity.state is V.INIT and rx.checker.last_counter is None
+    assert rx.validity.state is V.INIT and rx.checker.last_counter == 14
 
 
 def test_rolling_counter_runs_0_to_14_and_never_sends_15():

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import json
 
+import can
+import e2e  # autosar-e2e, an independent AUTOSAR E2E Profile 11
 import pytest
 
 from bench.ecu import conformance as ecu_check
 from bench.ecu.logic import ActuatorEcu, EcuConfig
 from bench.ecu.conformance import REQUIREMENTS, LoopbackEcu, run_check
 from bench.ecu.defects import DEFECTS, make_ecu
-from can_dbc.codec import Codec
+from can_dbc.codec import Codec, RejectReason
+from can_dbc.e2e import E2EStatus
 
 CODEC = Codec()
 EXPECTED_FAIL = {"no-watchdog": "R8", "no-crc-check": "R2", "no-rate-limit": "R9", "rejects-foreign": "R11",
@@ -68,6 +71,47 @@ def test_an_ecu_that_ran_before_is_checked_the_same():
     report = run_check(loop, CODEC)
     assert report.passed, report.format()
     assert "re-arm request" in report.results[0].summary
+
+
+class _E2EFirstEcu(ActuatorEcu):
+    """An ECU whose AUTOSAR E2E library (E2E_P11Check, here autosar-e2e's check) runs before the DBC
+    ranges: a DriveCommand that fails it, counter 15 included, is an E2E ERROR, counted CRC_ERROR."""
+
+    def receive(self, msg: can.Message, now: float | None = None) -> str | None:
+        if (msg.arbitration_id == CODEC.frame_id("DriveCommand") and not msg.is_extended_id and len(msg.data) == 8
+                and not e2e.p11.e2e_p11_check(bytearray(msg.data), CODEC.data_id("DriveCommand"))):
+            self._reject(RejectReason.CRC_ERROR)
+            self._drive_validity.update(E2EStatus.ERROR)
+            return None
+        return super().receive(msg, now)
+
+
+class _SilentOnCounter15Ecu(ActuatorEcu):
+    """Drops a DriveCommand with counter 15 without counting it anywhere."""
+
+    def receive(self, msg: can.Message, now: float | None = None) -> str | None:
+        if msg.arbitration_id == CODEC.frame_id("DriveCommand") and len(msg.data) == 8 and msg.data[1] & 0x0F == 15:
+            return None
+        return super().receive(msg, now)
+
+
+def test_an_ecu_counting_counter_15_as_an_e2e_error_passes():
+    """Profile 11 calls counter 15 an ERROR, as a bad CRC: R6 takes it under CRC_ERROR (beyond R2's
+    own frames) as well as under OUT_OF_RANGE; an ECU that counts it nowhere fails R6."""
+    report = run_check(LoopbackEcu(_E2EFirstEcu(CODEC, EcuConfig.from_dbc(CODEC))), CODEC)
+    assert report.passed, report.format()
+    r6 = next(r for r in report.results if r.id == "R6")
+    assert r6.details["counted_as_crc_error"] == 1 and r6.details["count_increase"] == r6.details["frames"] - 1
+    assert "counter 15 counted as CRC_ERROR" in r6.summary
+    report = run_check(LoopbackEcu(_SilentOnCounter15Ecu(CODEC, EcuConfig.from_dbc(CODEC))), CODEC)
+    assert _failed(report) == ["R6"], report.format()
+
+
+def test_the_report_names_the_e2e_profile(capsys):
+    report = run_check(_loopback(), CODEC)
+    expected = "AUTOSAR E2E Profile 11, data ID mode BOTH (variant 11A); CRC byte 0, counter in the low nibble of byte 1"
+    assert report.to_dict()["e2e"] == expected
+    assert report.format().splitlines()[2] == f"e2e        {expected}"
 
 
 def _main_json(capsys, *argv: str) -> tuple[int, dict]:

@@ -174,8 +174,9 @@ def test_a_clean_run_rejects_nothing_and_is_the_in_process_ecus_run():
 
 
 def test_a_long_running_ecu_is_answered_from_the_first_cycle():
-    """The ECU's counters run on from an earlier pilot: the bench's fresh checks take its first
-    answer, after the hello repeat, without a reject."""
+    """The ECU's counters run on from an earlier pilot: the bench's fresh checks (Profile 11's, from
+    counter 14) reject its first ActuatorCommand and EcuStatus as a jump and resynchronise on them;
+    the hello repeat's answer is taken, every cycle is answered, nothing else is rejected."""
     ecu = ActuatorEcu(CODEC, EcuConfig.from_dbc(CODEC))
     earlier = CanEcu(LoopbackBus(ecu), CODEC, timeout_s=1.0)
     for cycle in range(37):
@@ -184,7 +185,7 @@ def test_a_long_running_ecu_is_answered_from_the_first_cycle():
     assert len(_drive_on(link, 0, 30)) == 30  # answered every cycle (its clock jumped: SAFE_STOP)
     link.arm()  # as the drive loop does on SAFE_STOP
     assert _drive_on(link, 30, 10)[-1].ecu_mode is EcuState.ACTIVE
-    assert not any(link.bench_rejects().values())
+    assert link.bench_rejects() == {**{r.name: 0 for r in RejectReason}, "WRONG_SEQUENCE": 2}
 
 
 @pytest.mark.parametrize("garbage", [

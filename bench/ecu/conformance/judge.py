@@ -17,7 +17,7 @@ from can_dbc.codec import EcuState, RejectReason
 from can_dbc.e2e import E2EChecker, E2EStatus
 
 from ..low_level import ActuatorLimits
-from .script import CRUISE, FOREIGN_CYCLES, IDLE_CYCLES, WINDOW, ramp_cycles
+from .script import CRUISE, FOREIGN_CYCLES, IDLE_CYCLES, INVALID_COUNTER, WINDOW, ramp_cycles
 from .session import Mark, Rec, Session, flags_text
 
 REQUIREMENTS: dict[str, str] = {
@@ -28,7 +28,8 @@ REQUIREMENTS: dict[str, str] = {
     "R3": "rejects a repeated E2E counter, without moving the car; counts REPEATED",
     "R4": "rejects a counter jump beyond E2EMaxDeltaCounter, without moving the car; counts WRONG_SEQUENCE",
     "R5": "rejects a wrong DLC, without moving the car; counts WRONG_DLC",
-    "R6": "rejects values outside the DBC ranges (counter 15 included), without moving the car; counts OUT_OF_RANGE",
+    "R6": "rejects values outside the DBC ranges (counter 15 included), without moving the car; counts OUT_OF_RANGE "
+          "(counter 15 may count as CRC_ERROR: Profile 11's E2E check calls it ERROR, as a bad CRC)",
     "R7": "rejects identifiers not in the DBC (extended ones included), without moving the car; counts UNKNOWN_ID",
     "R8": "goes to SAFE_STOP within WatchdogCycles DriveCommand cycles of silence, brakes to standstill with the "
           "wheels straight, reports WATCHDOG; stays there on valid commands until re-armed, then drives again",
@@ -277,6 +278,7 @@ class Judge:
                 ev.append(window[-1])
         before, after = self.counts(reason)
         need = len(mine)
+        as_e2e = 0  # R6's counter-15 frames the ECU counted as CRC_ERROR
         if before is None or after is None:
             problems.append(f"no EcuStatus reporting {reason.name} "
                             f"{'before' if before is None else 'after'} the bad frames")
@@ -284,13 +286,33 @@ class Judge:
         else:
             got = after.frame.reject_count - before.frame.reject_count
             ev.extend([before, after])
-            if got < need:
-                problems.append(f"{reason.name} count rose by {got}, expected at least {need}")
+            if rid == "R6" and got < need:
+                as_e2e = self.counter_15_as_crc_errors(mine, need - got, ev)
+            if got + as_e2e < need:
+                problems.append(f"{reason.name} count rose by {got}"
+                                + (f" (and CRC_ERROR by {as_e2e} beyond R2's)" if as_e2e else "")
+                                + f", expected at least {need}")
         summary = (f"{need} frame{'s' if need != 1 else ''} ({', '.join(i.label for i in mine)}) rejected, "
                    f"ActuatorCommand held at {target[0]:.3f} m/s {target[1]:+.4f} rad, ACTIVE; "
-                   f"{reason.name} count +{got}")
+                   f"{reason.name} count +{got}"
+                   + (f", counter {INVALID_COUNTER} counted as CRC_ERROR (Profile 11: E2E ERROR)" if as_e2e else ""))
         details = {"frames": need, "count_increase": got, "reason": reason.name}
+        if as_e2e:
+            details["counted_as_crc_error"] = as_e2e
         return Result(rid, REQUIREMENTS[rid], not problems, "; ".join(problems) or summary, ev, details)
+
+    def counter_15_as_crc_errors(self, mine: list, short: int, ev: list[Rec]) -> int:
+        """How many of R6's counter-15 frames (at most `short`) the ECU counted as CRC_ERROR: the
+        CRC_ERROR count's rise beyond R2's own frames. Profile 11's E2E_P11Check reports counter 15
+        as ERROR like a bad CRC, so an ECU that checks E2E before the DBC ranges counts it there."""
+        invalid = sum(i.label == f"counter {INVALID_COUNTER}" for i in mine)
+        before, after = self.counts(RejectReason.CRC_ERROR)
+        if not invalid or before is None or after is None:
+            return 0
+        spare = after.frame.reject_count - before.frame.reject_count - sum(i.req == "R2" for i in self.s.injections)
+        if spare > 0:
+            ev.extend([before, after])
+        return max(0, min(short, invalid, spare))
 
     # ---- R10
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from can_dbc.codec import Codec
+from can_dbc.e2e import PROFILE_TEXT
 
 from bench.bus.can_log import frame_text
 
@@ -16,6 +17,14 @@ from .judge import Judge, Result
 from .judge_motion import r8, r9
 from .script import run_script
 from .session import Session, Transport
+
+
+def e2e_text(codec: Codec) -> str:
+    """The E2E protection the check sends and expects, for the report's header."""
+    offsets = sorted({codec.e2e_header_byte(name) for name in codec.message_names()})
+    where = (f"CRC byte {offsets[0]}, counter in the low nibble of byte {offsets[0] + 1}" if len(offsets) == 1
+             else "CRC and counter where the DBC puts them")
+    return f"{PROFILE_TEXT}; {where}"
 
 
 def evaluate(s: Session) -> list[Result]:
@@ -35,13 +44,15 @@ class Report:
     frames: int
     wall_s: float
     aborted: str | None = None
+    e2e: str = PROFILE_TEXT  # the E2E protection checked (`e2e_text`)
 
     @property
     def passed(self) -> bool:
         return all(r.passed for r in self.results)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"passed": self.passed, "bus": self.bus, "clock": self.clock, "ecu": self.ecu, "cycles": self.cycles,
+        return {"passed": self.passed, "bus": self.bus, "clock": self.clock, "ecu": self.ecu, "e2e": self.e2e,
+                "cycles": self.cycles,
                 "frames": self.frames, "wall_s": round(self.wall_s, 3), "aborted": self.aborted,
                 "requirements": [r.to_dict() for r in self.results]}
 
@@ -49,6 +60,7 @@ class Report:
         n_pass = sum(r.passed for r in self.results)
         lines = [f"ecu-check  {self.ecu}",
                  f"bus        {self.bus}",
+                 f"e2e        {self.e2e}",
                  f"clock      {self.clock}; {self.cycles} plant cycles, {self.frames} frames, {self.wall_s:.1f} s wall"
                  + (f"; ABORTED: {self.aborted}" if self.aborted else ""),
                  "",
@@ -72,4 +84,5 @@ def run_check(bus: Transport, codec: Codec | None = None, ecu_config: EcuConfig 
     t0 = time.monotonic()
     run_script(session)
     wall = time.monotonic() - t0
-    return Report(evaluate(session), bus_text, clock, ecu_text, session.n, len(session.recs), wall, session.aborted)
+    return Report(evaluate(session), bus_text, clock, ecu_text, session.n, len(session.recs), wall, session.aborted,
+                  e2e_text(codec))

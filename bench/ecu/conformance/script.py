@@ -66,7 +66,7 @@ def bad_frames(s: Session) -> list[tuple[str, str, BadFrames]]:
     def jump():
         last = s.last_drive_counter if s.last_drive_counter is not None else 0
         c = (last + max_delta + 3) % COUNTER_MODULUS
-        counter.value = next_counter(c)  # the stream goes on from the jump (P01 resynchronises)
+        counter.value = next_counter(c)  # the stream goes on from the jump (Profile 11 resynchronises)
         return [(bad.encode(codec, c), f"DriveCommand {want}, counter {last} -> {c} (delta {max_delta + 3} > {max_delta})")]
 
     def dlc(n):

@@ -10,8 +10,14 @@ QC_STAMP   := $(QC_VENV)/.installed
 LAYOUT     ?= paper
 OUT        ?= build/$(LAYOUT)
 STRATEGY   ?= all
-# The operating regime (a preset of bench/drive/regimes.yaml): what `make data` records, what
-# `make train` trains and where, what `make bench-run` drives in.
+# The operating regime (a preset of bench/drive/regimes.yaml): what `make data` records and what
+# `make train` trains and where. `make bench-run` drives in REGIMES (comma-separated: every preset
+# one after the other, the report sets them side by side); REGIME=x alone drives x only.
+ifeq ($(origin REGIME),undefined)
+REGIMES    ?= robust,paper
+else
+REGIMES    ?= $(REGIME)
+endif
 REGIME     ?= robust
 DATA       ?= build/data/$(REGIME)
 WEIGHTS    ?= nets/weights/$(REGIME)
@@ -57,8 +63,8 @@ venv: $(STAMP) ## create the bench's virtual environment (.venv)
 test: $(STAMP) $(QC_STAMP) ## run the whole test suite (also creates .venv-qc for the ASAM checker)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-bench-run: $(STAMP) ## the main job: LAYOUT's route driven by the networks of REGIME, every STRATEGY over the CAN bus, report in OUT
-	$(PY) -m bench run --layout $(LAYOUT) --out $(OUT) --strategy $(STRATEGY) --pilot $(PILOT) --regime $(REGIME)
+bench-run: $(STAMP) ## the main job: LAYOUT's route driven in every preset of REGIMES (robust,paper) by its networks, every STRATEGY over the CAN bus, reports in OUT
+	$(PY) -m bench run --layout $(LAYOUT) --out $(OUT) --strategy $(STRATEGY) --pilot $(PILOT) --regime $(REGIMES)
 
 data: $(STAMP) ## record the behaviour networks' datasets of REGIME into DATA (build/data/REGIME) with the expert driver (~4 min on 2 cores)
 	$(PY) -m bench record --regime $(REGIME) --out $(DATA) $(RECORD_ARGS)

@@ -8,7 +8,8 @@ Sender side (the codec does this for every message, see `Codec.encode`), as E2E_
 - the CRC is AUTOSAR's chain of `Crc_CalculateCRC8` (CRC-8 SAE J1850, poly 0x1D) over the data ID's
   low byte (start value 0xFF, not the first call), its high byte, then every byte but the CRC byte,
   XORed with 0xFF at the end. The XORs cancel: that is poly 0x1D with start 0x00 and no final XOR,
-  the catalogue's CRC-8/GSM-A (crccheck's `Crc8GsmA`, check value 0x37). Data ID mode BOTH: the
+  the catalogue's CRC-8/GSM-A (crccheck's `Crc8GsmA`, check value 0x37; computed here from a
+  256-entry table of the polynomial, one lookup per byte, checked against crccheck). Data ID mode BOTH: the
   whole 16-bit data ID is in the CRC and never sent, so a frame under the wrong identifier, or
   built for another message, fails the CRC;
 - the counter runs 0, 1, ..., 14, 0, ... from 0 (E2E_P11ProtectInit); 15 is invalid (the DBC's
@@ -32,7 +33,7 @@ import numbers
 from dataclasses import dataclass
 from typing import Iterable
 
-from crccheck.crc import Crc, Crc8GsmA, Crc8SaeJ1850
+from crccheck.crc import Crc, Crc8SaeJ1850
 
 PROFILE = "AUTOSAR E2E Profile 11"
 DATA_ID_MODE = "BOTH"  # variant 11A: the 16-bit data ID implicit, in the CRC only
@@ -46,10 +47,25 @@ COUNTER_MAX = COUNTER_MODULUS - 1
 COUNTER_INVALID = 15
 RECEIVER_INITIAL_COUNTER = COUNTER_MAX  # E2E_P11CheckInit: Counter = 0xE, so a first counter 0 is OK
 
-#: crccheck's catalogue entries: the AUTOSAR CRC library's CRC-8 (SAE J1850, check value 0x4B), and
-#: the net CRC of Profile 11's chained calls (start 0x00, no final XOR: CRC-8/GSM-A, check 0x37).
+#: crccheck's catalogue entry of the AUTOSAR CRC library's CRC-8 (SAE J1850, check value 0x4B).
 _CRC8 = Crc8SaeJ1850
-_P11_CRC = Crc8GsmA
+
+
+def crc8_table(poly: int = CRC8_POLY) -> tuple[int, ...]:
+    """The 256-entry table of a CRC-8 (not reflected) with polynomial `poly`: entry b is the register
+    after shifting byte b through it from 0, so one byte costs one lookup instead of eight shifts."""
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+#: CRC8_POLY's table, for the E2E CRC of every frame: crccheck computes bit by bit (tests check
+#: `e2e_crc` against crccheck's Crc8GsmA, the catalogue's name of Profile 11's net CRC).
+CRC8_TABLE = crc8_table()
 
 
 def crc8_sae_j1850(data: Iterable[int], init: int = CRC8_INIT, xor_out: int = CRC8_XOR_OUT) -> int:
@@ -67,8 +83,13 @@ def e2e_crc(data_id: int, payload: bytes, crc_byte: int = 0) -> int:
         raise ValueError(f"data ID must be 0..0xFFFF, got {data_id!r}")
     if not 0 <= crc_byte < len(payload):
         raise ValueError(f"CRC byte index {crc_byte} outside a {len(payload)}-byte payload")
-    covered = bytes((data_id & 0xFF, data_id >> 8)) + payload[:crc_byte] + payload[crc_byte + 1:]
-    return _P11_CRC.calc(covered)
+    table = CRC8_TABLE
+    crc = table[table[data_id & 0xFF] ^ (data_id >> 8)]
+    for byte in payload[:crc_byte]:
+        crc = table[crc ^ byte]
+    for byte in payload[crc_byte + 1:]:
+        crc = table[crc ^ byte]
+    return crc
 
 
 def next_counter(counter: int) -> int:

@@ -18,8 +18,11 @@ from can_dbc.e2e import (
     E2EStatus,
     E2EValidity,
     E2EValidityState,
+    CRC8_POLY,
+    CRC8_TABLE,
     RECEIVER_INITIAL_COUNTER,
     crc8_sae_j1850,
+    crc8_table,
     e2e_crc,
     next_counter,
 )
@@ -123,6 +126,26 @@ def test_p11_crc_is_start_0_no_xor_over_data_id_then_payload():
 def test_e2e_crc_is_the_specified_chain_of_crc_calculate_crc8(frame, data_id, data):
     crc_byte = data.draw(st.integers(0, len(frame) - 1))
     assert e2e_crc(data_id, frame, crc_byte) == p11_crc_as_specified(data_id, frame, crc_byte)
+
+
+def test_crc8_table_is_crccheck_gsm_a_of_every_byte():
+    """The table e2e_crc looks up, entry by entry, against crccheck's bitwise CRC-8/GSM-A."""
+    from crccheck.crc import Crc8GsmA
+
+    assert CRC8_TABLE == crc8_table(CRC8_POLY)
+    assert len(CRC8_TABLE) == 256
+    assert list(CRC8_TABLE) == [Crc8GsmA.calc(bytes([b])) for b in range(256)]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(min_size=1, max_size=16), st.integers(0, 0xFFFF), st.data())
+def test_e2e_crc_table_equals_crccheck_gsm_a(frame, data_id, data):
+    from crccheck.crc import Crc8GsmA
+
+    crc_byte = data.draw(st.integers(0, len(frame) - 1))
+    covered = bytes((data_id & 0xFF, data_id >> 8)) + frame[:crc_byte] + frame[crc_byte + 1:]
+    assert e2e_crc(data_id, frame, crc_byte) == Crc8GsmA.calc(covered)
+    assert e2e_crc(data_id, bytearray(frame), crc_byte) == Crc8GsmA.calc(covered)
 
 
 def test_e2e_crc_covers_data_id_low_then_high_and_skips_crc_byte():

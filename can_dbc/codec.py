@@ -468,8 +468,8 @@ class Codec:
     # ------------------------------------------------------------------ encode
 
     def encode(self, name: str, signals: Mapping[str, Any], counter: int) -> can.Message:
-        """One 8-byte standard frame of message `name`: cantools packs `signals` (strict ranges),
-        then the E2E counter and the CRC over the data ID and payload are filled in."""
+        """One 8-byte standard frame of message `name`: `signals` checked against the DBC's ranges,
+        packed by cantools with the E2E counter, then the CRC over the data ID and payload filled in."""
         try:
             spec = self._by_name[name]
         except (KeyError, TypeError):
@@ -500,11 +500,12 @@ class Codec:
         data[spec.crc_signal] = 0
         msg = spec.message
         try:
-            payload = msg.encode(data, strict=True)
-            data[spec.crc_signal] = e2e_crc(spec.data_id, payload, spec.crc_byte)
-            payload = msg.encode(data, strict=True)
+            # Packed once, without cantools' own range checks: the checks above are the DBC's ranges
+            # with cantools' tolerance, and every range fits its bits (checked when the DBC loads).
+            payload = bytearray(msg.encode(data, strict=False))
         except cantools.database.EncodeError as e:  # the checks above should have caught it
             raise EncodeError(f"{name}: {e}") from e
+        payload[spec.crc_byte] = e2e_crc(spec.data_id, payload, spec.crc_byte)  # a whole byte (checked at load)
         return can.Message(arbitration_id=msg.frame_id, is_extended_id=False, dlc=FRAME_LENGTH,
                            data=payload)
 

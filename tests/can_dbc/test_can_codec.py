@@ -290,6 +290,34 @@ def test_round_trip_every_message(name):
     check()
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_encode_packs_as_cantools_strict_encode_does(name):
+    """The codec checks the ranges itself and packs once without cantools' checks: the frame is
+    the one cantools' strict encode makes (payload, then its CRC), off-grid values and values just
+    inside the tolerance at the limits included."""
+    codec = CODEC
+    spec_message = codec.db.get_message_by_name(name)
+
+    def physical(signal):
+        lo, hi = codec.limits(signal)
+        sig = spec_message.get_signal_by_name(signal)
+        if sig.scale == 1 and sig.offset == 0:  # an integer signal
+            return st.integers(int(lo), int(hi))
+        tol = abs(sig.scale) * 1e-6
+        return st.one_of(st.floats(lo, hi), st.sampled_from([lo - 0.9 * tol, hi + 0.9 * tol]))
+
+    @settings(max_examples=150, deadline=None)
+    @given(signals=st.fixed_dictionaries({s: physical(s) for s in codec.signal_names(name)}),
+           counter=st.integers(0, 14))
+    def check(signals, counter):
+        data = {**signals, f"{name}_Counter": counter, f"{name}_CRC": 0}
+        payload = spec_message.encode(data, strict=True)
+        data[f"{name}_CRC"] = e2e_crc(codec.data_id(name), payload)
+        assert codec.encode(name, signals, counter).data == spec_message.encode(data, strict=True)
+
+    check()
+
+
 @settings(max_examples=200, deadline=None)
 @given(speed=st.floats(0, 4), steer=st.floats(-0.6, 0.6), blend=st.floats(0, 1), behavior=st.integers(0, 5))
 def test_round_trip_off_grid_values_within_half_a_step(speed, steer, blend, behavior):

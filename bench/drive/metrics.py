@@ -49,7 +49,7 @@ import enum
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -176,9 +176,10 @@ class EventDetector:
     events: list[Event] = field(default_factory=list)
     _active: set[EventKind] = field(default_factory=set)
 
-    def _edge(self, kind: EventKind, now: bool, t: float, s: float, detail: str) -> None:
+    def _edge(self, kind: EventKind, now: bool, t: float, s: float, detail: str | Callable[[], str]) -> None:
+        """`detail` may be a function: formatted only when the event happens, not every cycle."""
         if now and kind not in self._active:
-            self.events.append(Event(t, kind, s, detail))
+            self.events.append(Event(t, kind, s, detail() if callable(detail) else detail))
             self._active.add(kind)
         elif not now:
             self._active.discard(kind)
@@ -189,10 +190,10 @@ class EventDetector:
         right, left = lane_bounds(self.spec)
         out = (wheel_offsets < right) | (wheel_offsets > left)
         self._edge(EventKind.LANE_DEPARTURE, bool(out.any()), t, s,
-                   f"wheel offsets {np.array2string(np.asarray(wheel_offsets), precision=3)} m")
+                   lambda: f"wheel offsets {np.array2string(np.asarray(wheel_offsets), precision=3)} m")
         self._edge(EventKind.LEFT_ROAD, not bool(np.all(wheels_on_road)), t, s,
-                   f"{int(np.count_nonzero(~np.asarray(wheels_on_road)))} wheel(s) on grass")
-        self._edge(EventKind.COLLISION, chassis_contacts > 0, t, s, f"{chassis_contacts} chassis contact(s)")
+                   lambda: f"{int(np.count_nonzero(~np.asarray(wheels_on_road)))} wheel(s) on grass")
+        self._edge(EventKind.COLLISION, chassis_contacts > 0, t, s, lambda: f"{chassis_contacts} chassis contact(s)")
         return self.events[before:]
 
     def add(self, event: Event) -> None:

@@ -174,6 +174,11 @@ class TinyRendererCamera:
 class HomographyCamera:
     """Flat-ground renderer: ray / plane intersection and a nearest-neighbour texture lookup.
 
+    Per frame the rays' texels are gathered in one lookup (texture and surround packed one texel
+    per 32-bit word) and coloured through a per-channel table of TinyRenderer's lighting, made
+    once per lighting and tint: the same pixels as lighting each texel per frame (tested against
+    `bench.benchmarks.lockstep.todays_path`), for less work per frame.
+
     `texture` is the layout's ground texture (north up) covering world x in [0, size_x], y in
     [0, size_y]; around it the ground is `surround_rgb` (grass) for `surround_m`, beyond it (or
     beyond the far clip) sky, as in the plant's world.
@@ -206,11 +211,32 @@ class HomographyCamera:
             sub[..., 2] -= dr.ravel() / f
             rays = sub
         self._rays = rays.reshape(-1, 3)
+        # The texture's texels row by row, then the surround's (grass), each RGB in one 32-bit word
+        # (the fourth byte 0): a frame's texels are one lookup per pixel in it.
+        texels = np.zeros((self.texture.shape[0] * self.texture.shape[1] + 1, 4), np.uint8)
+        texels[:-1, :3] = self.texture.reshape(-1, 3)
+        texels[-1, :3] = self.surround
+        self._texels = texels.view(np.uint32).reshape(-1)
+        self._surround_index = self._texels.shape[0] - 1
+        self._sky = np.array([*SKY_RGB, 0], np.uint8).view(np.uint32)[0]
+        self._colour_key: tuple | None = None
+        self._colour_table: np.ndarray | None = None
+
+    def colour_table(self, lighting: Lighting, tint: tuple[float, float, float]) -> np.ndarray:
+        """(3, 256) uint8: entry [c, v] is what `_tiny_colour` makes of the value v in channel c under
+        `lighting` and `tint`. The colour of a texel's channel depends on nothing else, so a frame
+        is coloured by lookups in this table (computed once per lighting and tint: per episode)."""
+        key = (lighting, tuple(float(c) for c in tint))
+        if key != self._colour_key:
+            values = np.repeat(np.arange(256, dtype=np.uint8)[:, None], 3, axis=1)
+            self._colour_table = np.ascontiguousarray(
+                _tiny_colour(values, lighting, np.asarray(tint, np.float32)).T)
+            self._colour_key = key
+        return self._colour_table
 
     def render(self, eye: np.ndarray, rotation: np.ndarray, lighting: Lighting,
                tint: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np.ndarray:
         h, w = self.pinhole.height, self.pinhole.width
-        n_rays = self._rays.shape[0]
         d = self._rays @ rotation.T  # world ray directions
         dz = d[:, 2]
         hit = dz < -1e-12
@@ -226,11 +252,13 @@ class HomographyCamera:
         inside = hit & (u >= 0) & (u < 1) & (v >= 0) & (v < 1)
         tu = np.clip((np.where(inside, u, 0) * tex_w).astype(np.int64), 0, tex_w - 1)
         tv = np.clip(((1.0 - np.where(inside, v, 0)) * tex_h).astype(np.int64), 0, tex_h - 1)
-        texel = np.empty((n_rays, 3), np.uint8)
-        texel[:] = self.surround
-        texel[inside] = self.texture[tv[inside], tu[inside]]
-        out = _tiny_colour(texel, lighting, np.asarray(tint, np.float32))
-        out[~hit] = SKY_RGB
+        texel = self._texels.take(np.where(inside, tv * tex_w + tu, self._surround_index)).view(np.uint8)
+        texel = texel.reshape(-1, 4)
+        table = self.colour_table(lighting, tint)
+        lit = np.zeros_like(texel)
+        for c in range(3):
+            table[c].take(texel[:, c], out=lit[:, c], mode="clip")  # indices are bytes: never clipped
+        out = np.where(hit, lit.view(np.uint32).reshape(-1), self._sky).view(np.uint8).reshape(-1, 4)[:, :3]
         if self.supersample > 1:
             out = out.reshape(h, w, -1, 3).astype(np.float32).mean(axis=2).round().astype(np.uint8)
-        return out.reshape(h, w, 3)
+        return np.ascontiguousarray(out.reshape(h, w, 3))

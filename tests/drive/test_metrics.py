@@ -56,6 +56,26 @@ def test_wheel_offsets_on_a_straight_and_rotated_lane():
     assert wheel_lateral_offsets(0.01, np.array([0.0, 0.9]), math.pi / 2, wheels_n) == pytest.approx([0.06, -0.04])
 
 
+def test_event_details_are_formatted_only_when_an_event_happens(monkeypatch):
+    """The detail text of an event is made when the event fires, not every cycle (the drive loop
+    calls `update` every pilot cycle); the text itself is what it always was."""
+    det = EventDetector()
+    inside = np.array([0.0, 0.05, -0.05, 0.0])
+    out = np.array([0.0, 0.13, 0.05, 0.0])
+    on = np.ones(4, bool)
+    formatted = []
+    real = np.array2string
+    monkeypatch.setattr(np, "array2string", lambda *a, **k: formatted.append(1) or real(*a, **k))
+    for i in range(50):
+        det.update(i * 0.02, 0.0, inside, on, 0)
+    assert formatted == [] and det.events == []
+    (event,) = det.update(1.0, 0.5, out, np.array([True, True, True, True]), 0)
+    assert len(formatted) == 1
+    assert event.detail == f"wheel offsets {real(out, precision=3)} m"
+    (left, crash) = det.update(1.02, 0.6, inside, np.array([True, False, False, True]), 3)
+    assert (left.detail, crash.detail) == ("2 wheel(s) on grass", "3 chassis contact(s)")
+
+
 def test_events_are_edge_triggered():
     det = EventDetector()
     inside = np.array([0.0, 0.05, -0.05, 0.0])

@@ -387,6 +387,38 @@ def test_backends_match(plant, homography_plant, pose):
     assert differ < 0.002  # measured: bit-identical
 
 
+def test_homography_frames_equal_the_per_frame_lit_render_bit_for_bit(homography_plant):
+    """The colour table and the one-lookup-per-pixel gather make the frames the networks were
+    trained on: bit-identical to lighting every gathered texel per frame (`todays_path`), at
+    random poses and heights (sky, the surround beyond the mats and the road in view), random lighting
+    and tints, with and without supersampling."""
+    from bench.benchmarks.lockstep.todays_path import render_homography
+    from bench.plant.camera import HomographyCamera, Lighting
+
+    pl = homography_plant
+    rng = np.random.default_rng(14)
+    surround = (200, 0, 200)  # not a colour of the mats
+    cams = [pl._camera, HomographyCamera(Pinhole(40, 30, CAR.camera_vfov), pl.config.camera, pl._camera.texture,
+                                         pl.size_m, surround, 0.5, supersample=2)]
+    compared = sky = beyond = 0
+    for i in range(24):
+        pl.reset(float(rng.uniform(-0.5, 5.5)), float(rng.uniform(-0.5, 3.5)), float(rng.uniform(-math.pi, math.pi)))
+        eye, rot = pl.camera_pose()
+        if i % 3 == 1:  # up high and tilted: beyond the mats and the surround
+            eye = eye + np.array([0.0, 0.0, rng.uniform(0.5, 3.0)])
+        light = Lighting(direction=tuple(rng.uniform(-1, 1, 2)) + (1.0,), colour=tuple(rng.uniform(0.7, 1.0, 3)),
+                         ambient=float(rng.uniform(0.3, 0.8)), diffuse=float(rng.uniform(0.1, 0.5)))
+        tint = tuple(float(v) for v in rng.uniform(0.85, 1.0, 3)) if i % 2 else (1.0, 1.0, 1.0)
+        for cam in cams:
+            new, reference = cam.render(eye, rot, light, tint), render_homography(cam, eye, rot, light, tint)
+            assert new.dtype == np.uint8 and new.shape == reference.shape and new.flags.c_contiguous
+            assert np.array_equal(new, reference), (i, cam.supersample)
+            compared += 1
+            sky += int(np.all(reference == 255, axis=2).any())
+            beyond += int(np.any((reference[..., 1] < 40) & (reference[..., 0] > 60)))
+    assert compared == 48 and sky > 5 and beyond > 3  # the cases were in view
+
+
 def test_domain_randomisation_is_off_by_default_and_seeded():
     dr = DomainRandomisation(enabled=True)
     with Plant(LOOP) as base, Plant(LOOP, PlantConfig(seed=5, randomisation=dr)) as a, \

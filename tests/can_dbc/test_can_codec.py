@@ -318,6 +318,29 @@ def test_encode_packs_as_cantools_strict_encode_does(name):
     check()
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_frames_equal_those_of_the_path_before_and_it_is_restored(name):
+    """`bench.benchmarks.lockstep.todays_path` (crccheck's CRC, two strict packs: what the benchmark
+    measures against) makes the same frames as the codec now, and puts the codec back after."""
+    import can_dbc.codec as codec_mod
+    import can_dbc.e2e as e2e_mod
+    from bench.benchmarks.lockstep.todays_path import todays_path
+
+    now = (Codec.encode, codec_mod.e2e_crc, e2e_mod.e2e_crc)
+
+    @settings(max_examples=50, deadline=None)
+    @given(signals=signals_strategy(name), counter=st.integers(0, 14))
+    def check(signals, counter):
+        frame = CODEC.encode(name, signals, counter)
+        with todays_path():
+            assert (Codec.encode, codec_mod.e2e_crc) != now[:2]
+            before = CODEC.encode(name, signals, counter)
+        assert before.data == frame.data and before.arbitration_id == frame.arbitration_id
+        assert (Codec.encode, codec_mod.e2e_crc, e2e_mod.e2e_crc) == now
+
+    check()
+
+
 @settings(max_examples=200, deadline=None)
 @given(speed=st.floats(0, 4), steer=st.floats(-0.6, 0.6), blend=st.floats(0, 1), behavior=st.integers(0, 5))
 def test_round_trip_off_grid_values_within_half_a_step(speed, steer, blend, behavior):

@@ -1,0 +1,201 @@
+"""The network pilot's lockstep loop, today's path against the one before (`todays_path`), side by side.
+
+    python -m bench.benchmarks.lockstep [--repeats 3] [--campaign-runs 4] [--strategy basic]
+
+1. The pieces: a 160x120 homography frame, the E2E CRC, `Codec.encode` of a VehicleState, the
+   event detector's cycle, each before and now, interleaved.
+2. The network pilot (`--strategy`) on the paper route in lockstep, over the host-local bus (the
+   emulator process runs the same path as the bench: `emulator_before`) and in process: the drive
+   loop's real-time factor before and now, interleaved per repeat, and whether the two paths'
+   series.csv are the same (they must be: the same images, the same frames).
+3. The campaign's runs per minute: `--campaign-runs` runs of the evaluation campaign
+   (`bench.evaluation.campaign.run_task`, seeded routes on the paper layout, over the bus, one
+   worker) before and now.
+The machine is shared: the ratios measured side by side are the figures; the load is printed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Iterator
+
+from bench.arguments import OneLineErrorParser
+
+from .todays_path import todays_path
+
+PATHS = ("before", "now")
+
+
+@contextlib.contextmanager
+def path(name: str) -> Iterator[None]:
+    """The block runs the path `name`: "before" patches this process and the emulator it starts."""
+    if name == "now":
+        yield
+        return
+    import bench.drive.run as run_mod
+
+    original = run_mod.ChildProcess
+
+    def child(label, module, args, ready_prefix, *rest, **kw):
+        if module == "bench.ecu.emulator":
+            module = "bench.benchmarks.lockstep.emulator_before"
+        return original(label, module, args, ready_prefix, *rest, **kw)
+
+    run_mod.ChildProcess = child
+    try:
+        with todays_path():
+            yield
+    finally:
+        run_mod.ChildProcess = original
+
+
+def _per_call(fn: Callable[[], object], n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n
+
+
+def pieces(repeats: int) -> None:
+    import numpy as np
+
+    from bench.drive.metrics import EventDetector
+    from bench.drive.plant_setup import bench_plant_config
+    from bench.plant.camera import CameraConfig
+    from bench.plant.simulator import Plant
+    import can_dbc.e2e as e2e
+    from can_dbc.codec import Codec
+    from track_tiles.layout import load_layout, route_pose_world
+    from track_tiles.spec import DEFAULT_SPEC
+
+    layout = load_layout("paper")
+    codec = Codec()
+    signals = {"VehicleState_Cycle": 17, "Speed": 1.234, "YawRate": 0.5, "MeasuredSteeringAngle": -0.1}
+    signals = {s: signals.get(s, codec.limits(s)[0]) for s in codec.signal_names("VehicleState")}
+    payload = codec.encode("VehicleState", signals, 3).data
+    data_id = codec.data_id("VehicleState")
+    offsets, on = np.array([0.01, 0.02, -0.01, 0.0]), np.ones(4, bool)
+    with Plant(layout, bench_plant_config(camera=CameraConfig(backend="homography"))) as plant:
+        x, y, yaw = route_pose_world(layout, layout.routes["default"].start, DEFAULT_SPEC.lane_centre_offset)
+        plant.reset(x, y, yaw)
+        eye, rot = plant.camera_pose()
+        light, tint = plant.episode_randomisation.lighting, plant.episode_randomisation.tint
+        cam = plant._camera
+        figures: dict[str, dict[str, list[float]]] = {}
+        cases = {
+            "camera frame 160x120 (homography)": (lambda: cam.render(eye, rot, light, tint), 100, 1e3, "ms"),
+            "E2E CRC (Profile 11)": (lambda: e2e.e2e_crc(data_id, payload), 5000, 1e6, "us"),
+            "Codec.encode VehicleState": (lambda: codec.encode("VehicleState", signals, 3), 2000, 1e6, "us"),
+            "event detector, one cycle": (lambda: EventDetector().update(0.0, 0.0, offsets, on, 0), 2000, 1e6, "us"),
+        }
+        for r in range(repeats):
+            for name in (PATHS if r % 2 == 0 else PATHS[::-1]):
+                with path(name):
+                    for label, (fn, n, scale, _) in cases.items():
+                        fn()
+                        figures.setdefault(label, {p: [] for p in PATHS})[name].append(_per_call(fn, n) * scale)
+    print(f"== 1. the pieces, median of {repeats}, interleaved")
+    print(f"  {'piece':<36} {'before':>10} {'now':>10} {'speed-up':>9}")
+    for label, (_, _, _, unit) in cases.items():
+        b, n = (statistics.median(figures[label][p]) for p in PATHS)
+        print(f"  {label:<36} {b:>7.2f} {unit} {n:>7.2f} {unit} {b / n:>8.2f}x")
+
+
+def _series(path_: Path) -> list[dict]:
+    with path_.open() as f:
+        return [{k: v for k, v in row.items() if k != "compute_ms"} for row in csv.DictReader(f)]
+
+
+def network_rtf(repeats: int, strategy: str) -> None:
+    import bench.drive.run as run_mod
+    from bench.drive.config import RunConfig
+
+    walls: list[float] = []
+    original = run_mod.drive
+
+    def timed_drive(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            walls.append(time.perf_counter() - t0)
+
+    ecus = ("emulator", "inprocess")
+    rtf = {(p, e): [] for p in PATHS for e in ecus}
+    series: dict[tuple[str, str], list[dict]] = {}
+    sim_s = 0.0
+    with tempfile.TemporaryDirectory(prefix="lockstep_") as tmp:
+        prepared = run_mod.prepare(RunConfig(layout="paper", out=str(Path(tmp) / "prepare")))
+        run_mod.drive = timed_drive
+        try:
+            for r in range(repeats):
+                for name in (PATHS if r % 2 == 0 else PATHS[::-1]):
+                    for ecu in (ecus if r % 2 == 0 else ecus[::-1]):
+                        out = Path(tmp) / f"{name}-{ecu}-{r}"
+                        out.mkdir()
+                        cfg = RunConfig(layout="paper", ecu=ecu, pilot="nets", strategy=strategy, out=str(out))
+                        with path(name):
+                            done = run_mod.drive_configured(cfg, prepared, log=lambda *a, **k: None)
+                        sim_s = done.result.summary.duration
+                        rtf[name, ecu].append(sim_s / walls[-1])
+                        series[name, ecu] = _series(done.result.series_path)
+        finally:
+            run_mod.drive = original
+    print(f"== 2. network pilot ({strategy}) on the paper route, lockstep, {sim_s:.2f} s simulated: drive loop "
+          f"real-time factor, median of {repeats}, interleaved")
+    print(f"  {'ECU':<36} {'before':>8} {'now':>8} {'speed-up':>9}  series.csv before = now")
+    for ecu, label in (("emulator", "emulator process over the bus"), ("inprocess", "in process (no bus)")):
+        b, n = statistics.median(rtf["before", ecu]), statistics.median(rtf["now", ecu])
+        same = "identical" if series["before", ecu] == series["now", ecu] else "DIFFER"
+        print(f"  {label:<36} {b:>7.1f}x {n:>7.1f}x {n / b:>8.2f}x  {same} ({len(series['now', ecu])} rows)")
+
+
+def campaign(runs: int) -> None:
+    from bench.evaluation.campaign import default_arms, plan_tasks, run_task
+
+    walls = {p: 0.0 for p in PATHS}
+    done = {p: 0 for p in PATHS}
+    ok = {p: 0 for p in PATHS}
+    with tempfile.TemporaryDirectory(prefix="lockstep_campaign_") as tmp:
+        arms = [a for a in default_arms() if a.name == "basic"]
+        for i, name in enumerate(PATHS + PATHS[::-1]):
+            tasks = plan_tasks(Path(tmp) / f"{name}-{i}", ["paper"], max(1, runs // 2), arms, {}, seed=14)
+            with path(name):
+                t0 = time.perf_counter()
+                rows = [run_task(t) for t in tasks]
+                walls[name] += time.perf_counter() - t0
+            done[name] += len(rows)
+            ok[name] += sum(1 for r in rows if not r.get("error"))
+    print(f"== 3. the campaign's runs per minute (run_task, seeded routes on paper, basic, over the bus, one worker; "
+          f"{done['now']} runs per path, interleaved)")
+    per_min = {p: done[p] / walls[p] * 60 for p in PATHS}
+    print(f"  before {per_min['before']:.1f} runs/min, now {per_min['now']:.1f} runs/min: "
+          f"{per_min['now'] / per_min['before']:.2f}x ({ok['before']}/{done['before']} and {ok['now']}/{done['now']} "
+          "without error)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = OneLineErrorParser(prog="python -m bench.benchmarks.lockstep", description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3, help="repeats of sections 1 and 2 (default 3)")
+    ap.add_argument("--campaign-runs", type=int, default=4, help="campaign runs per path (default 4; 0: skip)")
+    ap.add_argument("--strategy", default="basic", help="the selector strategy of section 2 (default basic)")
+    args = ap.parse_args(argv)
+    if args.repeats < 1 or args.campaign_runs < 0:
+        ap.error("--repeats must be >= 1 and --campaign-runs >= 0")
+    print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} cores")
+    pieces(args.repeats)
+    network_rtf(args.repeats, args.strategy)
+    if args.campaign_runs:
+        campaign(args.campaign_runs)
+    print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} at the end")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

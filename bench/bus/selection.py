@@ -100,8 +100,10 @@ def socketcan_available(channel: str = DEFAULT_SOCKETCAN_CHANNEL) -> tuple[bool,
 
 
 def new_run_id() -> str:
-    """A fresh run id, unique on this host (pid, time, randomness)."""
-    return f"{os.getpid()}-{time.time_ns():x}-{secrets.token_hex(3)}"
+    """A fresh run id, unique across hosts and drivers (host, pid, time, 64 random bits): two
+    runs on one node of a cluster never share a group and port."""
+    host = hashlib.blake2b(socket.gethostname().encode(), digest_size=3).hexdigest()
+    return f"{host}-{os.getpid()}-{time.time_ns():x}-{secrets.token_hex(8)}"
 
 
 def host_local_channel(run_id: str) -> tuple[str, int]:

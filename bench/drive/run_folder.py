@@ -15,6 +15,7 @@ names and formats of the files live in one place:
 | `speed.png`, `path.png` | last | the figures |
 | `can.log` (`.asc`, `.blf`) | frame by frame, by the capture process | the bus |
 | `video.mp4` | with `--video` | chase view and car camera |
+| `campaign_run.json` | by a campaign, last | the run's hash (its full configuration), its row, attempt, engine and node: a finished run of a resumable campaign |
 
 The JSON files are strict JSON (no NaN, no Infinity) and whole or absent (a temporary file renamed
 over the old one); a folder that cannot take one raises `OutputError` naming the file. A file
@@ -54,6 +55,7 @@ SPEED_PNG = "speed.png"
 PATH_PNG = "path.png"
 CAN_LOG = "can.log"
 VIDEO = "video.mp4"
+CAMPAIGN_RUN = "campaign_run.json"
 
 
 class RunFolderError(ValueError):
@@ -128,6 +130,9 @@ class RunFolder:
     def write_route_requests(self, data: dict) -> Path:
         return write_json(self / ROUTE_REQUESTS, data)
 
+    def write_campaign_run(self, data: dict) -> Path:
+        return write_json(self / CAMPAIGN_RUN, data)
+
     # ------------------------------------------------------------------ reading
 
     def _json(self, name: str) -> Any:
@@ -153,6 +158,13 @@ class RunFolder:
 
     def read_summary(self) -> dict:
         return self._mapping(SUMMARY)
+
+    def read_campaign_run(self) -> dict | None:
+        """campaign_run.json, or None when the folder has none (or an unreadable one: not finished)."""
+        try:
+            return self._mapping(CAMPAIGN_RUN) if (self / CAMPAIGN_RUN).is_file() else None
+        except RunFolderError:
+            return None
 
     def read_events(self) -> list:
         return self._json(EVENTS)

@@ -138,7 +138,7 @@ KNOB_FIELDS = ("regime", "ecu_max_decel", "turn_distance")
 RESULT_FIELDS = ("layout", "route", "arm", "strategy", *KNOB_FIELDS, "success", "clean", "result", "reason",
                  "time_to_destination", "mean_squared_speed_error", "mse_after_launch", "rms_lateral_offset",
                  "max_lateral_offset", "lane_departures", "interface_violations", "switches", "compute_ms_mean",
-                 "capture_complete", "wall_s", "out", "error")
+                 "capture_complete", "wall_s", "out", "error", "run_hash", "attempt", "node")
 
 
 def truthy(value: Any) -> bool:
@@ -153,14 +153,23 @@ def is_clean(summary: dict) -> bool:
     return bool(summary.get("success")) and summary.get("lane_departures") == 0
 
 
+def error_row(task: Task, error: str) -> dict[str, Any]:
+    """The row of a run of `task` before it ran (`error` "") or that broke with `error`."""
+    settings = task.settings()
+    row: dict[str, Any] = {"layout": task.layout, "route": task.route, "arm": task.arm.name,
+                           "strategy": str(task.arm.strategy), "out": task.out, "error": error,
+                           **{k: settings[k] for k in KNOB_FIELDS if k in settings}}
+    if error:
+        row.update({"success": False, "clean": False, "reason": "error"})
+    return row
+
+
 def run_task(task: Task) -> dict[str, Any]:
     """One run in a worker process (imports here: the worker builds its own world)."""
     from bench.drive.run import drive_configured, prepare
 
     settings = task.settings()
-    row: dict[str, Any] = {"layout": task.layout, "route": task.route, "arm": task.arm.name,
-                           "strategy": str(task.arm.strategy), "out": task.out, "error": "",
-                           **{k: settings[k] for k in KNOB_FIELDS if k in settings}}
+    row = error_row(task, "")
     t0 = time.perf_counter()
     try:
         config = RunConfig(**settings)
@@ -277,53 +286,50 @@ def plan_tasks(out: Path, layouts: Sequence[str], routes: int, arms: Sequence[Ar
 
 
 def run_campaign(out: str | Path, layouts: Sequence[str], routes: int, arms: Sequence[Arm], base: dict,
-                 workers: int, seed: int = 0, progress: bool = True) -> tuple[list[dict], float]:
+                 workers: int, seed: int = 0, progress: bool = True, engine=None) -> tuple[list[dict], float]:
+    """Plan the campaign, run what of it is not finished on `engine` (default the local worker
+    processes), and keep table.md / table.json of the finished runs up to date (from the store)."""
     out = Path(out)
     tasks = plan_tasks(out, layouts, routes, arms, base, seed)
     t0 = time.perf_counter()
     rows: list[dict] = []
-    try:
-        run_tasks(tasks, workers, progress, rows, out / "results.csv", desc="campaign")
-    finally:  # an interrupted campaign still gets the tables of the runs it has
-        wall = time.perf_counter() - t0
-        groups = summarise_results(rows)
-        (out / "table.json").write_text(json.dumps({"wall_s": wall, "workers": workers, "routes_per_layout": routes,
-                                                    "layouts": list(layouts), "arms": [asdict(a) for a in arms],
-                                                    "runs": len(rows), "of": len(tasks), "groups": groups},
-                                                   indent=2, allow_nan=False) + "\n")
-        (out / "table.md").write_text(format_table(groups) + "\n")
-    return rows, wall
+    meta = {"workers": workers, "engine": getattr(engine, "name", "local"), "routes_per_layout": routes,
+            "layouts": list(layouts), "arms": [asdict(a) for a in arms], "of": len(tasks)}
+
+    def tables() -> None:
+        write_tables(out, {**meta, "wall_s": time.perf_counter() - t0})
+
+    counts = run_tasks(tasks, workers, progress, rows, out / "results.csv", desc="campaign", engine=engine,
+                       on_flush=tables)
+    meta.update(counts)
+    tables()
+    return rows, time.perf_counter() - t0
+
+
+TABLE_COLUMNS = ("arm", "layout", "success", "clean", "result", "mean_squared_speed_error", "mse_after_launch",
+                 "time_to_destination", "rms_lateral_offset", "error")
+
+
+def write_tables(out: Path, meta: dict) -> list[dict]:
+    """table.md and table.json of the campaign in `out`, from its results store (the planned
+    runs' latest rows)."""
+    from bench.evaluation.store import current_runs
+
+    rows = current_runs(out, TABLE_COLUMNS)
+    groups = summarise_results(rows)
+    (out / "table.json").write_text(json.dumps({**meta, "runs": len(rows), "groups": groups},
+                                               indent=2, allow_nan=False) + "\n")
+    (out / "table.md").write_text(format_table(groups) + "\n")
+    return groups
 
 
 def run_tasks(tasks: list[Task], workers: int, progress: bool, rows: list[dict], results_csv: Path,
-              desc: str = "runs") -> None:
-    """The runs in worker processes (`workers` 0: one after the other in this process, for tests
-    and debugging); each row into `rows` and results.csv as its run finishes, a progress bar of
-    runs done, failed and errored, with its ETA."""
-    with results_csv.open("w", newline="", buffering=1) as f, \
-            tqdm(total=len(tasks), desc=desc, unit="run", disable=not progress) as bar:
-        writer = csv.DictWriter(f, fieldnames=RESULT_FIELDS, extrasaction="ignore")
-        writer.writeheader()
+              desc: str = "runs", engine=None, on_flush=None) -> dict:
+    """The runs of `tasks` (bench/evaluation/runner.py: resumable, on the local worker processes or
+    another engine); `workers` 0: one after the other in this process, for tests and debugging."""
+    from bench.evaluation.runner import run_tasks as run
 
-        def finished(row: dict) -> None:
-            rows.append(row)
-            writer.writerow(row)
-            f.flush()
-            errors = sum(1 for r in rows if r.get("error"))
-            failed = sum(1 for r in rows if not truthy(r.get("success"))) - errors
-            bar.set_postfix({"failed": failed, "errors": errors}, refresh=False)
-            bar.update(1)
-
-        if workers == 0:
-            for task in tasks:
-                finished(run_task(task))
-                if rows[-1].get("error") == "interrupted":
-                    raise KeyboardInterrupt
-            return
-        ctx = multiprocessing.get_context("spawn")  # a clean interpreter per worker: no inherited PyBullet state
-        with ctx.Pool(workers, maxtasksperchild=20) as pool:
-            for row in pool.imap_unordered(run_task, tasks):
-                finished(row)
+    return run(tasks, workers, progress, rows, results_csv, desc, engine=engine, on_flush=on_flush)
 
 
 def _number(text: str, name: str) -> float:
@@ -391,6 +397,12 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 2,
                    help="parallel runs (default: cores; 0: one after the other in this process)")
     p.add_argument("--seed", type=int, default=0, help="seed of the routes (default 0)")
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help="local (default): worker processes of this machine; ray: every run a task on an existing "
+                        "Ray cluster (--address), its files sent home")
+    p.add_argument("--address", default="auto",
+                   help="with --engine ray: the cluster, auto (the one this machine belongs to), HOST:PORT of its "
+                        "head, or ray://HOST:PORT (Ray Client)")
     p.add_argument("--ecu", choices=(EcuKind.EMULATOR.value, EcuKind.INPROCESS.value), default=EcuKind.EMULATOR.value,
                    help="emulator (default): each run on its own bus with its own emulator process")
     p.add_argument("--time-limit", type=float, default=90.0, help="simulated seconds per run (default 90)")
@@ -410,6 +422,11 @@ def base_settings(args: argparse.Namespace) -> dict:
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["compare"]:
+        from bench.evaluation.compare import main as compare
+
+        return compare(argv[1:], prog=f"{prog} compare")
     args = build_parser(prog).parse_args(argv)
     strategies = [s for s in args.strategies.split(",") if s]
     bad = [s for s in strategies if s not in set(Strategy)]
@@ -445,11 +462,15 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
         return 2
     layouts = [s for s in (args.layouts or ",".join(CAMPAIGN_LAYOUTS)).split(",") if s]
     n = len(layouts) * args.routes * len(arms)
+    from bench.evaluation.engines import EngineError, make_engine
+
+    engine = make_engine(args.engine, args.workers, args.address)
+    where = f"{args.workers} workers" if args.engine == "local" else f"Ray cluster {args.address}"
     print(f"campaign {n} runs: {len(layouts)} layouts x {args.routes} routes x {len(arms)} arms, "
-          f"{args.workers} workers, ECU {args.ecu} -> {args.out}", flush=True)
+          f"{where}, ECU {args.ecu} -> {args.out}", flush=True)
     try:
-        rows, wall = run_campaign(args.out, layouts, args.routes, arms, base, args.workers, args.seed)
-    except ConfigError as exc:
+        rows, wall = run_campaign(args.out, layouts, args.routes, arms, base, args.workers, args.seed, engine=engine)
+    except (ConfigError, EngineError) as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -457,7 +478,11 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
         return 130
     groups = summarise_results(rows)
     print(format_table(groups))
-    report_errors(rows, wall, args.workers, f"{args.out}/results.csv, table.md, table.json")
+    done = json.loads((Path(args.out) / "table.json").read_text())
+    print(f"{done['resumed']} runs finished before (skipped), {done['ran']} run now ({done['retried']} retries), "
+          f"{done['bytes'] / max(done['ran'], 1) / 1e3:.0f} kB sent home per run")
+    report_errors(rows, wall, engine.workers or args.workers,
+                  f"{args.out}/results.csv, table.md, table.json, results/ (Parquet)")
     return 0
 
 

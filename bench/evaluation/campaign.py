@@ -465,7 +465,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
     from bench.evaluation.engines import EngineError, make_engine
 
     engine = make_engine(args.engine, args.workers, args.address)
-    where = f"{args.workers} workers" if args.engine == "local" else f"Ray cluster {args.address}"
+    try:
+        engine.start([weights_folder(base)])  # an unreachable cluster or a differing node: before any run
+    except EngineError as exc:
+        print(f"eval: {exc}", file=sys.stderr)
+        return 2
+    where = f"{args.workers} workers" if args.engine == "local" else \
+        f"Ray cluster {args.address} ({engine.workers} CPUs)"
     print(f"campaign {n} runs: {len(layouts)} layouts x {args.routes} routes x {len(arms)} arms, "
           f"{where}, ECU {args.ecu} -> {args.out}", flush=True)
     try:
@@ -479,8 +485,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
     groups = summarise_results(rows)
     print(format_table(groups))
     done = json.loads((Path(args.out) / "table.json").read_text())
-    print(f"{done['resumed']} runs finished before (skipped), {done['ran']} run now ({done['retried']} retries), "
-          f"{done['bytes'] / max(done['ran'], 1) / 1e3:.0f} kB sent home per run")
+    sent = f", {done['bytes'] / max(done['ran'], 1) / 1e3:.0f} kB sent home per run" if done["bytes"] else ""
+    print(f"{done['resumed']} runs finished before (skipped), {done['ran']} run now ({done['retried']} retries){sent}")
     report_errors(rows, wall, engine.workers or args.workers,
                   f"{args.out}/results.csv, table.md, table.json, results/ (Parquet)")
     return 0

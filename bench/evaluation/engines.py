@@ -210,6 +210,9 @@ class RayEngine:
         self._ray: Any = None
 
     def start(self, weights_folders: Iterable[str] = ()) -> None:
+        """Join the cluster and check every node's bench against this one (once)."""
+        if self._ray is not None:
+            return
         try:
             import ray
         except ImportError as exc:
@@ -277,6 +280,7 @@ class RayEngine:
     def close(self) -> None:
         if self._ray is not None and self._ray.is_initialized():
             self._ray.shutdown()
+        self._ray = None
 
 
 def _node_fingerprint(weights_folders: list[str]) -> dict:

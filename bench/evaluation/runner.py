@@ -1,8 +1,8 @@
 """The one runner of many runs (the campaign's and the regime map's): resumable, on any engine.
 
 Each planned run is identified by `run_key`: a hash of its full RunConfig (every field, defaults
-included; the layout and a regime file by their content, the weights folder by the content hash
-of its files; not where it is written). A run folder whose `campaign_run.json` carries that hash
+included; the layout, a regime file and the weights folder by their content; not where the run
+is written). A run folder whose `campaign_run.json` carries that hash
 and no error is finished: a rerun with the same arguments skips it and runs what is missing; a
 changed configuration has another hash, so its folder is run again (cleared first). A run that
 errors (the bench broke, not the car; or a worker lost after Ray's own retries) is run again
@@ -55,7 +55,8 @@ def run_key(task) -> tuple[str, str]:
     values["layout"] = _file_hash(config.layout) or _shipped_layout_hash(config.layout)
     values["regime"] = _file_hash(config.regime) or config.regime
     weights = weights_hash(config.weights_folder())
-    key = {"arm": task.arm.name, "config": values, "weights": weights}
+    values["weights"] = weights  # the weights by their content, wherever their folder is
+    key = {"arm": task.arm.name, "config": values}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:32], weights
 
 

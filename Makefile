@@ -87,7 +87,7 @@ xodr: $(STAMP) ## OpenDRIVE map of LAYOUT into OUT
 qc: $(STAMP) $(QC_STAMP) ## run ASAM's OpenDRIVE checker on every shipped layout
 	$(PY) -m track_tiles qc --all
 
-benchmark: $(STAMP) ## print the benchmark figures (planner, plant, camera, expert run, CAN loop, networks, selector cycle, E2E; ~5 min)
+benchmark: $(STAMP) ## print the benchmark figures (planner, plant, camera, expert run, CAN loop, networks, selector cycle, E2E, campaign engines; ~7 min)
 	$(PY) -m bench.benchmarks.route_query
 	$(PY) -m bench.benchmarks.plant_speed
 	$(PY) -m bench.benchmarks.expert_run
@@ -95,6 +95,7 @@ benchmark: $(STAMP) ## print the benchmark figures (planner, plant, camera, expe
 	$(PY) -m bench.benchmarks.nets_speed
 	$(PY) -m bench.benchmarks.selector_cycle
 	$(PY) -m bench.benchmarks.e2e_profile
+	$(PY) -m bench.benchmarks.campaign_engines
 
 clean: ## remove build outputs and caches (keeps the virtual environments)
 	rm -rf build .pytest_cache .hypothesis

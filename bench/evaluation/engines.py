@@ -53,6 +53,14 @@ class Outcome:
 
 
 def host_name() -> str:
+    """This host, and the Ray node of this worker where it is one (several nodes may share a host)."""
+    try:
+        import ray
+
+        if ray.is_initialized():
+            return f"{socket.gethostname()}/{ray.get_runtime_context().get_node_id()[:8]}"
+    except ImportError:
+        pass
     return socket.gethostname()
 
 

@@ -16,6 +16,7 @@ error is one line naming the file, line and key.
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -226,10 +227,18 @@ def read_regimes(path: str | Path) -> dict[str, Regime]:
     source = str(path)
     try:
         text = Path(path).read_text()
-        data = yaml.safe_load(text)
-        root = yaml.compose(text)
     except OSError as exc:
         raise ConfigError(f"{source}: cannot read: {exc.strerror}") from None
+    return dict(_parse_regimes(source, text))
+
+
+@functools.lru_cache(maxsize=64)
+def _parse_regimes(source: str, text: str) -> tuple[tuple[str, Regime], ...]:
+    """The regimes of one file's text (a pure function of it, cached: every RunConfig checks its
+    regime, and a campaign builds thousands of them)."""
+    try:
+        data = yaml.safe_load(text)
+        root = yaml.compose(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{source}: not valid YAML: {' '.join(str(exc).split())}") from None
     if not isinstance(data, dict) or not data:
@@ -243,7 +252,7 @@ def read_regimes(path: str | Path) -> dict[str, Regime]:
         if not isinstance(settings, dict):
             raise ConfigError(f"{where}: regime {name!r} is a mapping of its settings")
         out[name] = _regime(name, settings, lines, source, prefix=f"{name}.", with_name=False)
-    return out
+    return tuple(out.items())
 
 
 def _key_lines(node: Any, prefix: str = "") -> dict[str, int]:

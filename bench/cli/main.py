@@ -33,7 +33,7 @@ RUN_FLAGS = ("layout", "route", "texture_px_per_m", "turn_max_radius", "time_lim
              "interface", "channel", "run_id", "capture_formats", "clock", "fault_drop_pct", "fault_corrupt_pct",
              "fault_duplicate_pct", "fault_delay_pct", "fault_delay_cycles", "fault_seed", "pilot", "weights",
              "regime", "ecu_max_decel", "ecu_max_accel", "grip", "turn_distance", "blend_steering", "interpolation",
-             "interpolation_distance", "camera_backend", "video", "route_requests", "on_capture_loss")
+             "interpolation_distance", "camera_backend", "video", "route_requests", "on_capture_loss", "rt_priority")
 
 # Commands with their own command line: name -> (module with main(argv, prog), help in `python -m bench --help`)
 DELEGATED = {
@@ -372,6 +372,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--clock", choices=_values(Clock),
                    help="lockstep (default): the plant steps when the ECU has answered, deterministic; realtime: "
                         "the bench keeps the DBC's cycles on the wall clock (for a real ECU)")
+    s.add_argument("--rt-priority", type=int, metavar="N",
+                   help="realtime only: the loop (and the emulator) on SCHED_FIFO priority N, memory locked, the "
+                        "garbage collector out of the cycle, where the system permits (default 20; 0: none of it)")
     f = s.add_argument_group("fault insertion on the pilot's DriveCommand frames (seeded, recorded in the results)")
     f.add_argument("--fault-drop-pct", type=float, help="%% of frames dropped")
     f.add_argument("--fault-corrupt-pct", type=float, help="%% of frames with one byte corrupted")

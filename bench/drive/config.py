@@ -85,6 +85,7 @@ RUN_RANGES = {
     "ecu_max_decel": "[0, 20] m/s^2",
     "ecu_max_accel": "[0, 20] m/s^2",
     "grip": "[0, 2]",
+    "rt_priority": "[0, 98]",
 }
 WEIGHTS_ROOT = "nets/weights"  # the shipped weights, one folder per regime preset
 
@@ -106,6 +107,7 @@ class RunConfig:
     run_id: str = ""  # host-local bus: the run id of its group and port ("" = a fresh one per run)
     capture_formats: str = "log"  # comma-separated: log (always), asc, blf
     clock: Clock = Clock.LOCKSTEP  # lockstep: the plant waits for each ActuatorCommand; realtime: wall-clock cycles
+    rt_priority: int = 20  # realtime: SCHED_FIFO priority of the loop and the emulator, memory locked, GC held; 0 = none of it
     fault_drop_pct: float = 0.0  # fault insertion on the pilot's DriveCommand frames (seeded)
     fault_corrupt_pct: float = 0.0
     fault_duplicate_pct: float = 0.0

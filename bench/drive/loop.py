@@ -52,6 +52,13 @@ PILOT_HZ = 50  # DriveCommand cycle (20 ms); the plant runs at its own control_h
 FINAL_STATUS_REPEATS = 3  # RouteStatus ARRIVED / ABORTED frames at the end of a run
 
 
+class CycleTimingWatch(Protocol):
+    # a real-time loop's own timing (`bench.nodes.cycle_timing.CycleTiming`)
+    def take_events(self, final: bool = False) -> list[tuple[str, float, str]]: ...
+
+    def broken(self) -> str | None: ...
+
+
 class CaptureWatch(Protocol):
     # once per pilot cycle: None while the capture runs, what happened the first time it is found ended
     def check(self, t: float) -> str | None: ...
@@ -130,12 +137,15 @@ class _Recorder:
 def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series_path: str | Path,
           actuation: Actuation, config: DriveConfig = DriveConfig(), start_speed: float = 0.0,
           frame_sink: Callable[[float, np.ndarray], None] | None = None,
-          route_service: RouteService | None = None, capture: CaptureWatch | None = None) -> DriveResult:
+          route_service: RouteService | None = None, capture: CaptureWatch | None = None,
+          timing: CycleTimingWatch | None = None) -> DriveResult:
     """Drive `route` from its start until the goal, the road's edge, a lost ECU or the time limit.
 
     `frame_sink(t, image)`, if given, receives every camera frame when one is due (the camera's
     rate); without it no frame is rendered. `capture`, if given, is checked every pilot cycle; its
     loss is an event, and with `config.on_capture_loss` STOP the car is braked to a standstill.
+    `timing`, if given (real time), is asked every cycle for the bench's overruns (BENCH_OVERRUN
+    events); a run whose timing broke the contract has that as its result.
     Raises `DriveInterrupted` (Ctrl-C) or `DriveOutputError` (series.csv cannot be written) after
     the drive's end, with its result.
     """
@@ -198,6 +208,7 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
                 try:
                     reply = actuation.actuate(cycle, state, cmd)
                 except EcuLost as exc:
+                    _timing_events(timing, detector, progress)
                     detector.add(Event(state.t, EventKind.ECU_LOST, progress.s if progress else 0.0, str(exc)))
                     state, progress = _failsafe_stop(plant, config, recorder, tracker, route, state, progress,
                                                      last_cmd.behavior, pilot_every)
@@ -211,6 +222,7 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
                 elif safe_stop and config.rearm_after_safe_stop and cycle % pilot_every == 0:
                     actuation.arm()  # keep asking while commands are valid again
                 in_safe_stop = safe_stop
+                _timing_events(timing, detector, progress)
                 state = plant.step(reply.actuator)
             else:
                 detector.add(Event(state.t, EventKind.TIMEOUT, progress.s if progress else 0.0,
@@ -228,13 +240,23 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
             actuation.send_frames([route_service.final(arrived, route, progress) for _ in range(FINAL_STATUS_REPEATS)])
         except (can.CanError, OSError):  # the bus may be gone with the ECU; the run's result does not depend on it
             pass
-    summary = summarise(read_time_series(series_path), detector.events, route.length)
+    _timing_events(timing, detector, progress, final=True)
+    summary = summarise(read_time_series(series_path), detector.events, route.length,
+                        bench_overrun=timing.broken() if timing is not None else None)
     result = DriveResult(summary, detector.events, Path(series_path), cycle + 1)
     if isinstance(ended, KeyboardInterrupt):
         raise DriveInterrupted(result) from None
     if isinstance(ended, OutputError):
         raise DriveOutputError(ended, result) from None
     return result
+def _timing_events(timing: CycleTimingWatch | None, detector: EventDetector, progress: RouteProgress | None,
+                   final: bool = False) -> None:
+    """The bench's own overruns since the last cycle, as BENCH_OVERRUN events at their run time."""
+    if timing is not None:
+        for _, t, detail in timing.take_events(final):
+            detector.add(Event(t, EventKind.BENCH_OVERRUN, progress.s if progress else 0.0, detail))
+
+
 def _serve_routes(service: RouteService, actuation: Actuation, pilot: Pilot, detector: EventDetector, state,
                   route: Route, tracker: RouteTracker, progress: RouteProgress):
     """One pilot cycle of route requests: answer them; on an accepted one, switch to its route."""

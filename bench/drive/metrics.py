@@ -13,6 +13,9 @@ Events (edge-triggered: one event when a condition starts, not one per cycle):
 - TIMEOUT: the run's time limit passed before the destination;
 - ECU_LOST: no ActuatorCommand came back for a cycle (the bench then brakes the car itself);
 - ECU_SAFE_STOP: the ECU reports SAFE_STOP or FAULT (e.g. its watchdog tripped); the bench re-arms it;
+- BENCH_OVERRUN: in real time, the bench itself was late: cycles later than the overrun threshold
+  (one event per episode, at its first cycle), or a gap in the ECU's answers its own stall explains
+  (`bench.nodes.cycle_timing`); a run whose timing broke the contract fails with reason "bench overrun";
 - CAPTURE_LOST: the capture process ended during the drive: `can.log` holds the bus only up to then
   (the detail says up to when); the run goes on or stops as `on_capture_loss` says;
 - RUN_STOPPED: the bench braked the car to a standstill and ended the run (after a lost capture,
@@ -81,6 +84,7 @@ class EventKind(enum.Enum):
     RUN_STOPPED = "run_stopped"
     INTERRUPTED = "interrupted"
     OUTPUT_FAILED = "output_failed"
+    BENCH_OVERRUN = "bench_overrun"  # real time: the bench, not the ECU, was late
 
 
 @dataclass(frozen=True)
@@ -277,7 +281,10 @@ class Summary:
         return asdict(self)
 
 
-def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_length: float) -> Summary:
+def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_length: float,
+              bench_overrun: str | None = None) -> Summary:
+    """`bench_overrun`: why the bench's own timing broke its contract in this run (real time), if it
+    did: then the run is failed with that reason, whatever the car did (not a valid sample)."""
     events = list(events)
     kinds = [e.kind for e in events]
     t = np.asarray(series["t"], dtype=float)
@@ -286,13 +293,15 @@ def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_leng
     arrived = next((e for e in events if e.kind is EventKind.DESTINATION), None)
     left_road = EventKind.LEFT_ROAD in kinds
     collisions = kinds.count(EventKind.COLLISION)
-    success = arrived is not None and not left_road and collisions == 0
+    success = arrived is not None and not left_road and collisions == 0 and bench_overrun is None
     if success:
         reason = "destination reached and stopped"
     elif EventKind.INTERRUPTED in kinds:
         reason = "interrupted"
     elif EventKind.OUTPUT_FAILED in kinds:
         reason = "stopped: " + next(e.detail for e in events if e.kind is EventKind.OUTPUT_FAILED)
+    elif bench_overrun is not None:
+        reason = bench_overrun
     elif left_road:
         reason = "left the road"
     elif collisions:

@@ -38,7 +38,9 @@ from bench.bus.capture import CaptureWatch, start_capture
 from bench.bus.child import ChildProcess
 from selector.config_checks import ConfigError
 from .config import Clock, EcuKind, PilotKind, RunConfig
+from bench.nodes.cycle_timing import not_applicable
 from bench.nodes.ecu_link import CanEcu, InProcessEcu, RealTimeCanEcu
+from bench.nodes.rt_shield import RealTimeShield
 from bench.nodes.route_link import RouteService, ScriptedCommandCentre, parse_route_requests
 from bench.nodes.faults import make_injector
 from .loop import DriveConfig, DriveInterrupted, DriveOutputError, DriveResult, drive
@@ -239,6 +241,8 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                           ScriptedCommandCentre(codec, script) if script else None)
     faults = make_injector(config.faults(), codec)
     realtime = None
+    shield = None
+    emulator_pids: list[int] = []
     watch: CaptureWatch | None = None
     result: DriveResult | None = None
     ended: DriveInterrupted | DriveOutputError | None = None
@@ -267,6 +271,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                          *limit_cli_args(limits)], EMULATOR_READY))
                     log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
                         f"{capture.log_path.name}")
+                    emulator_pids.append(emulator.pid)
                 run_id = f"--run-id {bus_config.run_id} " if bus_config.host_local and bus_config.run_id else ""
                 log(f"routes   new destinations from a command centre: python -m bench command-centre "
                     f"{run_id}--goal X,Y")
@@ -285,9 +290,13 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                     video = RunVideo(folder / VIDEO, plant, plant_cfg.camera.rate_hz)
                     stack.callback(video.close)
                     sink = _with_video(sink, video, pilot)
+                if realtime is not None:  # after the setup: what is alive now is never collected mid-drive
+                    shield = stack.enter_context(RealTimeShield(config.rt_priority, pids=emulator_pids))
+                    log(f"realtime {shield.report.line()}")
                 try:
                     result = drive(plant, run.route, pilot, RoadSurface(run.layout), folder / SERIES, actuation,
-                                   drive_cfg, frame_sink=sink, route_service=routes, capture=watch)
+                                   drive_cfg, frame_sink=sink, route_service=routes, capture=watch,
+                                   timing=realtime.timing if realtime is not None else None)
                 except (DriveInterrupted, DriveOutputError) as exc:  # the drive ended; its results are written below
                     result, ended = exc.result, exc
     finally:  # the children are stopped; whatever ended the drive, its results are written
@@ -297,10 +306,12 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                      "capture": watch.summary() if watch else None, **regime.summary()}
             if faults is not None:
                 extra["faults_inserted"] = faults.counts
-            if realtime is not None:
-                periods = np.abs(np.asarray(realtime.periods) - realtime.cycle_s) if realtime.periods else np.zeros(1)
-                extra["realtime"] = {"late_cycles": realtime.late, "missed_cycles": realtime.missed,
-                                     "period_jitter_p99_ms": float(np.percentile(periods, 99) * 1e3)}
+            if realtime is not None:  # the bench's own timing in real time (bench.nodes.cycle_timing)
+                extra["timing"] = {**realtime.timing.summary(), "ecu_answers_missed_cycles": realtime.missed,
+                                   "shield": shield.report.to_dict() if shield is not None else None}
+                log(f"timing   {timing_line(extra['timing'])}")
+            else:
+                extra["timing"] = not_applicable("lockstep: the plant waits for the ECU, no deadline to miss")
             extra["ecu_rejects"] = actuation.ecu_rejects()
             extra["bench_rejects"] = actuation.bench_rejects()  # the ECU's frames that failed the bench's checks
             if any(extra["bench_rejects"].values()):
@@ -356,6 +367,19 @@ def _write_results(folder: RunFolder, run: PreparedRun, pilot: Pilot, result: Dr
     attempt(folder / PATH_PNG, lambda: render_picture(run.layout, folder / PATH_PNG, overlay=overlay))
     driven = DrivenRun(result, folder, summary, bus_desc, extra["capture"], tuple(e.path.name for e in failures))
     return driven, failures
+
+
+def timing_line(timing: dict) -> str:
+    """One line of a real-time run's timing block: lateness, missed cycles, the longest stall, overruns."""
+    lat = timing["lateness_ms"]
+    if lat["p99"] is None:
+        return "no cycles"
+    text = (f"lateness p50 {lat['p50']:.2f} / p99 {lat['p99']:.2f} / max {lat['max']:.1f} ms, "
+            f"{timing['late_cycles']} late and {timing['missed_cycles']} missed of {timing['cycles']} cycles, "
+            f"longest stall {timing['longest_stall_ms']:.1f} ms, {timing['overruns']} overrun(s)")
+    if timing.get("run_delay_ms"):
+        text += f", unscheduled {timing['run_delay_ms']['total']:.1f} ms"
+    return text + ("" if timing["contract_kept"] else "; the bench BROKE its timing contract")
 
 
 def run_bus_config(config: RunConfig) -> BusConfig:

@@ -36,7 +36,9 @@ from can_dbc.e2e import E2EChecker, RollingCounter
 from selector.command import DriveCommand
 
 from bench.ecu.logic import ActuatorEcu, EcuConfig
+from .cycle_timing import CycleTiming, GapVerdict
 from .faults import FaultInjector
+from .rt_shield import collect_in_slack
 from bench.plant.signals import ActuatorInput, PlantState
 
 
@@ -338,36 +340,41 @@ class RealTimeCanEcu(CanEcu):
     """An ECU on a bus in real time: the bench keeps the DBC's cycle on the wall clock and uses the
     latest ActuatorCommand; it never waits for one. For a real ECU (or the emulator's realtime mode).
 
-    Counts `late` cycles (the bench started a cycle more than half a cycle after its deadline)
-    and `missed` ones (no new ActuatorCommand since the previous cycle); `EcuLost` when none came
-    for `timeout_s`.
+    Every cycle's timing goes to `timing` (`CycleTiming`: lateness, run_delay, overruns); `missed`
+    counts cycles without a new ActuatorCommand since the previous one. No ActuatorCommand for
+    `timeout_s` (or no EcuStatus for three of its cycles) is `EcuLost` only if the bench kept its
+    cycle meanwhile: a gap the bench's own stall explains is the bench's overrun (recorded in
+    `timing`, the drive goes on with the last answer). Where the sleep before a deadline leaves
+    slack, a due garbage collection runs there (only while `RealTimeShield` holds the collector).
     """
 
     def __init__(self, bus: can.BusABC, codec: Codec, cycle_s: float, timeout_s: float = 0.1,
-                 start_grace_s: float = 1.0, faults: FaultInjector | None = None):
+                 start_grace_s: float = 1.0, faults: FaultInjector | None = None,
+                 timing: CycleTiming | None = None):
         super().__init__(bus, codec, timeout_s, faults)
         self.cycle_s = cycle_s
         self.start_grace_s = start_grace_s
-        self.late = 0
         self.missed = 0
-        self.periods: list[float] = []
+        # the bench's timing contract: what the ECU (the emulator) tolerates of the bench's VehicleState
+        self.timing = timing or CycleTiming(cycle_s, contract_s=EcuConfig.vehicle_state_timeout_s)
         self._t0: float | None = None
-        self._last_start: float | None = None
         self._last_reply: ActuatorReply | None = None
         self._last_reply_at: float | None = None
+        self._now = (0.0, 0.0)  # (run time, monotonic) of the current cycle's start
 
     def actuate(self, cycle: int, state: PlantState, command: DriveCommand | None) -> ActuatorReply:
         if self._t0 is None:
             self._t0 = time.monotonic() - cycle * self.cycle_s
         deadline = self._t0 + cycle * self.cycle_s
         while (left := deadline - time.monotonic()) > 0:
+            spent = collect_in_slack(left - 0.001)  # slack first: a due collection, if it fits
+            if spent:
+                self.timing.gc_in_slack_s += spent
+                continue
             time.sleep(left - 0.0005 if left > 0.001 else 0)  # sleep, then spin the last half millisecond
         start = time.monotonic()
-        if start - deadline > self.cycle_s / 2:
-            self.late += 1
-        if self._last_start is not None:
-            self.periods.append(start - self._last_start)
-        self._last_start = start
+        self.timing.cycle(state.t, deadline, start)
+        self._now = (state.t, start)
         self._send_cycle(cycle, state, command)
         fresh = False
         while (msg := self.bus.recv(timeout=0.0)) is not None:
@@ -376,11 +383,22 @@ class RealTimeCanEcu(CanEcu):
                 self._last_reply, self._last_reply_at, fresh = reply, start, True
         if not fresh:
             self.missed += 1
-        since = start - (self._last_reply_at if self._last_reply_at is not None else self._t0)
+        last = self._last_reply_at if self._last_reply_at is not None else self._t0
         allowed = self.timeout_s if self._last_reply_at is not None else self.start_grace_s
-        if since > allowed:
-            raise EcuLost(f"cycle {cycle}: no ActuatorCommand for {since * 1e3:.0f} ms (real time)")
+        if self.timing.ecu_gap(state.t, last, start, allowed, "ActuatorCommand") is GapVerdict.ECU_LOST:
+            raise EcuLost(f"cycle {cycle}: no ActuatorCommand for {(start - last) * 1e3:.0f} ms (real time)")
         if self._last_reply is None:
             return ActuatorReply(ActuatorInput(0.0, 0.0), EcuState.INIT)
         self._check_status_fresh(cycle)
         return self._last_reply
+
+    def _check_status_fresh(self, cycle: int) -> None:
+        """EcuStatus overdue: lost only if the bench kept its cycle meanwhile (see the class)."""
+        try:
+            super()._check_status_fresh(cycle)
+        except EcuLost:
+            t, now = self._now
+            last = self._t0 + (self._status_cycle or 0) * self.cycle_s
+            if self.timing.ecu_gap(t, last, now, self.status_timeout_cycles * self.cycle_s,
+                                   "EcuStatus") is GapVerdict.ECU_LOST:
+                raise

@@ -115,6 +115,8 @@ def table_row(r: RunResult) -> dict:
         "compute_ms": compute.get("mean"),
         "compute_p99_ms": compute.get("p99"),
         "capture": s.get("capture", "n/a"),  # n/a: a summary from before the capture block
+        "timing": timing_text(s.get("timing")),
+        "timing_kept": (s.get("timing") or {}).get("contract_kept"),  # None: no deadlines (lockstep)
         "regime": s.get("regime"),
         "regime_mismatch": [str(x) for x in s.get("regime_mismatch") or ()],
     }
@@ -132,6 +134,28 @@ def capture_text(capture: dict | None) -> str:
     lost = capture.get("lost_at_t")
     return (f"INCOMPLETE: {capture.get('frames')} frames" + (f" up to t={until:.2f} s" if until is not None else "")
             + (f"; capture lost at t={lost:.2f} s" if lost is not None else "") + f" ({capture.get('detail', '')})")
+
+
+def timing_text(timing: dict | None) -> str:
+    """The bench's own timing from the summary's `timing` block (real time), in one cell."""
+    if not timing:
+        return "n/a"
+    if not timing.get("applicable"):
+        return "n/a (" + str(timing.get("why", "")).split(":")[0] + ")"
+    lat = timing.get("lateness_ms") or {}
+    if lat.get("p99") is None:
+        return "no cycles"
+    text = (f"lateness p99 {lat['p99']:.2f} / max {lat['max']:.1f} ms; {timing.get('missed_cycles')} missed, "
+            f"{timing.get('late_cycles')} late of {timing.get('cycles')} cycles; longest stall "
+            f"{timing.get('longest_stall_ms', 0):.1f} ms; {timing.get('overruns')} overrun(s)")
+    if timing.get("run_delay_ms"):
+        text += f"; unscheduled {timing['run_delay_ms']['total']:.1f} ms"
+    shield = timing.get("shield") or {}
+    if shield and not shield.get("permitted", True):
+        text += "; " + "; ".join(f"{k} {v}" for k, v in shield.items() if isinstance(v, str) and "not permitted" in v)
+    if timing.get("contract_kept") is False:
+        text += "; the bench BROKE its timing contract"
+    return text
 
 
 def _json_number(v):

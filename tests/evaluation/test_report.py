@@ -124,6 +124,31 @@ def test_report_escapes_run_values_and_shows_failures_and_route_requests(tmp_pat
     assert "<p class='missing'>(driven path: not in this run)</p>" in text  # no path.png in this folder
 
 
+def test_the_report_shows_the_bench_timing_of_a_realtime_run_and_na_in_lockstep(tmp_path):
+    beh = ["FOLLOW_LANE"] * 10
+    rt = _run(tmp_path / "basic", "basic", False, [1.0] * 10, [1.0] * 10, beh)
+    lock = _run(tmp_path / "interpolation", "interpolation", True, [1.0] * 10, [1.0] * 10, beh)
+    summary = json.loads((rt / "summary.json").read_text())
+    summary.update(clock="realtime", reason="bench overrun: a cycle started 150 ms late", timing={
+        "applicable": True, "cycles": 400, "lateness_ms": {"p50": 0.01, "p99": 0.5, "max": 150.2},
+        "late_cycles": 15, "missed_cycles": 14, "longest_stall_ms": 150.4, "overruns": 1,
+        "run_delay_ms": {"total": 3.0, "max_per_cycle": 1.0}, "contract_kept": False,
+        "shield": {"scheduling": "not permitted (SCHED_FIFO 20: loop: Operation not permitted)",
+                   "memory": "locked (mlockall)", "gc": "frozen", "permitted": False}})
+    (rt / "summary.json").write_text(json.dumps(summary))
+    lock_summary = json.loads((lock / "summary.json").read_text())
+    lock_summary["timing"] = {"applicable": False, "why": "lockstep: the plant waits for the ECU"}
+    (lock / "summary.json").write_text(json.dumps(lock_summary))
+    text = write_report([rt, lock], tmp_path / "report.html").read_text()
+    assert ("<span class='fail'>lateness p99 0.50 / max 150.2 ms; 14 missed, 15 late of 400 cycles; longest stall "
+            "150.4 ms; 1 overrun(s); unscheduled 3.0 ms; scheduling not permitted (SCHED_FIFO 20: loop: Operation "
+            "not permitted); the bench BROKE its timing contract</span>") in text
+    assert "n/a (lockstep)" in text
+    assert "bench overrun: a cycle started 150 ms late" in text  # the result's reason
+    runs = json.loads((tmp_path / "report.json").read_text())["runs"]
+    assert runs["basic"]["timing_kept"] is False and runs["interpolation"]["timing"] == "n/a (lockstep)"
+
+
 def _preset(root, basic_ok: bool, basic_departures: int, interp_target: float, hybrid_time: float) -> list:
     """A preset's five runs: Follow Lane -> Turn Right at row 50 (t = 1.0 s); basic enters it at
     2.0 m/s (its interface: <= 1.2 m/s), the others at 1.0 m/s."""

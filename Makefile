@@ -87,11 +87,12 @@ xodr: $(STAMP) ## OpenDRIVE map of LAYOUT into OUT
 qc: $(STAMP) $(QC_STAMP) ## run ASAM's OpenDRIVE checker on every shipped layout
 	$(PY) -m track_tiles qc --all
 
-benchmark: $(STAMP) ## print the benchmark figures (planner, plant, camera, expert run, CAN loop, networks, selector cycle, E2E; ~5 min)
+benchmark: $(STAMP) ## print the benchmark figures (planner, plant, camera, expert run, CAN loop, real-time shield, networks, selector cycle, E2E; ~6 min)
 	$(PY) -m bench.benchmarks.route_query
 	$(PY) -m bench.benchmarks.plant_speed
 	$(PY) -m bench.benchmarks.expert_run
 	$(PY) -m bench.benchmarks.can_loop
+	$(PY) -m bench.benchmarks.realtime_shield
 	$(PY) -m bench.benchmarks.nets_speed
 	$(PY) -m bench.benchmarks.selector_cycle
 	$(PY) -m bench.benchmarks.e2e_profile

@@ -42,6 +42,8 @@ class ShieldReport:
     permitted: bool = True  # every part that was asked for was done
 
     def line(self) -> str:
+        if "shielding off" in self.scheduling:
+            return "not shielded (priority 0: normal scheduling, memory not locked, the collector automatic)"
         head = "shielded" if self.permitted else "NOT fully shielded"
         return f"{head}: scheduling {self.scheduling}; memory {self.memory}; garbage collector {self.gc}"
 

@@ -136,6 +136,7 @@ def _one_line_error(args: list[str], module: str = "bench") -> str:
     (["--fault-drop-pct", "150"], "--fault-drop-pct must be a finite number in [0, 100] %, got 150.0"),
     (["--interpolation-distance=-inf"], "--interpolation-distance must be a finite number in (0, 10] m, got -inf"),
     (["--turn-distance", "nan"], "--turn-distance must be a finite number in [0, 10] m, got nan"),
+    (["--rt-priority", "99"], "--rt-priority must be a finite number in [0, 98], got 99"),
 ])
 def test_bench_run_refuses_bad_numbers_in_one_line(args, expected):
     line = _one_line_error(["run", "--pilot", "expert", "--ecu", "inprocess", *args])

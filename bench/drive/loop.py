@@ -249,6 +249,8 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
     if isinstance(ended, OutputError):
         raise DriveOutputError(ended, result) from None
     return result
+
+
 def _timing_events(timing: CycleTimingWatch | None, detector: EventDetector, progress: RouteProgress | None,
                    final: bool = False) -> None:
     """The bench's own overruns since the last cycle, as BENCH_OVERRUN events at their run time."""

@@ -402,3 +402,7 @@ class RealTimeCanEcu(CanEcu):
             if self.timing.ecu_gap(t, last, now, self.status_timeout_cycles * self.cycle_s,
                                    "EcuStatus") is GapVerdict.ECU_LOST:
                 raise
+
+    def close(self) -> None:
+        self.timing.close()  # its figures stay; only the schedstat file is closed
+        super().close()

@@ -109,10 +109,10 @@ def build_stages(windows: Sequence[BehaviorWindow], config: SelectorConfig,
                 prev_anchor = zone
         anchor = ramp = w.s_start
         if blend and stages and w.behavior is not Behavior.FOLLOW_LANE:
-            if w.behavior is Behavior.STOP:
-                anchor = w.s_end
-            else:
-                ramp = max(w.s_start - ramp_length, prev_anchor)
+            # Stop too takes control at its window's start: with its anchor at the goal a turn
+            # network kept steering through the Stop window after a turn close to the goal,
+            # on a straight it was never trained on (the paper-preset campaign's failures).
+            ramp = max(w.s_start - ramp_length, prev_anchor)
         stages.append(Stage(w.behavior, w.s_start, w.s_end, anchor, ramp, j, _hold_limit(w)))
     return stages
 

@@ -151,7 +151,9 @@ def test_the_selector_plans_with_the_regime_and_within_its_ecu(tmp_path):
     assert cfg["stop_decel"] == pytest.approx(0.6) and cfg["comfort_decel"] == pytest.approx(0.6)
     assert cfg["stop_distance"] == pytest.approx(2.0 ** 2 / (2 * 0.6))  # the Stop window follows the ECU's braking
     assert pilot.stop_decel == pytest.approx(0.6) and plant.grip == 0.45
-    assert "ecu_max_decel: run 1.2 m/s^2, weights trained with 3 m/s^2" not in pilot.regime.mismatch  # no regime
+    # the shipped weights carry the regime they were trained in: the softer run is told so
+    assert pilot.regime.mismatch == ("ecu_max_decel: run 1.2 m/s^2, weights trained with 3 m/s^2",
+                                     "grip: run 0.45, weights trained with 0.6")
     regime_file = tmp_path / "slow_turns.yaml"
     regime_file.write_text(REGIMES.read_text().split("\npaper:")[0].replace("turn_speed: 1.0", "turn_speed: 0.8"))
     slow = RunConfig(layout="paper", out=str(tmp_path), strategy="transition", regime=str(regime_file))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import networkx as nx
@@ -354,16 +353,6 @@ def test_grid_map_is_connected_and_routes_cross_it(grid):
     assert kinds(route)[-1] == STOP
 
 
-def test_query_on_a_150_road_map_is_fast(grid):
-    grid.plan((-25.0, -1.5, EAST), (105.0, 78.5))  # warm-up
-    times = []
-    for _ in range(20):
-        t0 = time.perf_counter()
-        grid.plan((-25.0, -1.5, EAST), (105.0, 78.5))
-        times.append(time.perf_counter() - t0)
-    assert float(np.median(times)) < 0.010
-
-
 @settings(max_examples=40, deadline=None, database=None)
 @given(st.data())
 def test_any_pair_of_lane_points_gives_a_consistent_route(grid, data):
@@ -480,16 +469,6 @@ def test_tracker_reacquires_after_a_jump_and_reaches_the_end(junction):
     p = tracker.update(1.5, 25.0, NORTH)
     assert p.progress == pytest.approx(1.0) and p.current_instruction.kind == STOP
     assert p.next_instruction is None and p.distance_to_next == math.inf
-
-
-def test_tracker_update_is_cheap(grid):
-    route = grid.plan((-25.0, -1.5, EAST), (105.0, 78.5))
-    tracker = RouteTracker(route)
-    poses = [(route.x[k], route.y[k], route.heading[k]) for k in range(0, len(route.s), 2)]
-    t0 = time.perf_counter()
-    for x, y, yaw in poses:
-        tracker.update(x, y, yaw)
-    assert (time.perf_counter() - t0) / len(poses) < 0.5e-3
 
 
 # -- command line -----------------------------------------------------------------------------

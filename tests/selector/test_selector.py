@@ -240,18 +240,20 @@ def test_destination_cap_by_hand():
 
 
 def test_interpolation_into_stop_reaches_zero_at_the_goal():
-    c = cfg("interpolation")
-    p = at(c, 9.75)
+    c = cfg("interpolation")  # Stop's window: the last 0.5 m, [9.5, 10]; its ramp the TD before it
+    p = at(c, 9.2)
     assert p.current is FL and p.next is STOP and p.blend == pytest.approx(0.5)
     assert p.networks == {FL}  # Stop is not a network
-    stop = math.sqrt(2 * 1.0 * 0.25)
+    stop = 1.0  # Stop's speed 0.8 m before the goal: braking at 1 m/s^2, never above Transition's
     blended = 0.5 * 2.0 + 0.5 * stop
     # ... and never above the speed that still brakes to the goal at stop_decel (every strategy)
-    assert p.destination_cap == pytest.approx(stop)
-    assert cmd(p).target_speed == pytest.approx(min(blended, stop))
+    assert p.destination_cap == pytest.approx(math.sqrt(2 * 1.0 * 0.8))
+    assert cmd(p).target_speed == pytest.approx(min(blended, p.destination_cap))
+    inside = at(c, 9.75)  # in its window Stop is in control, braking into the goal
+    assert inside.current is STOP and cmd(inside).target_speed == pytest.approx(math.sqrt(2 * 1.0 * 0.25))
     assert cmd(at(c, 10.0)).target_speed == 0.0 and at(c, 10.0).current is STOP
     d_mode = cfg("interpolation", coefficient="interpolation_distance", interpolation_distance=1.0)
-    assert at(d_mode, 9.75).blend == pytest.approx(0.5)  # Stop's ramp is its window in both modes
+    assert at(d_mode, 9.0).blend == pytest.approx(0.5)  # the ramp of length D before Stop's window
 
 
 def test_blend_steering_on_and_off():
@@ -627,10 +629,25 @@ def test_every_strategy_reaches_the_goal_and_stops(strategy):
     sel, trace = run_kinematic(cfg(strategy))
     s, v, out, p = trace[-1]
     assert s >= LENGTH - 0.15 and v < 0.05
-    assert p.current is STOP or (p.next is STOP and p.blend > 0.99)  # interpolating: Stop's anchor is the goal
+    assert p.current is STOP
     assert all(len(p.networks) <= 2 for *_, p in trace)
     if strategy in ("basic", "transition", "interface"):
         assert all(len(p.networks) == 1 for *_, p in trace)
+
+
+@pytest.mark.parametrize("strategy", [s.value for s in Strategy])
+def test_stop_steers_from_its_window_after_a_turn_close_to_the_goal(strategy):
+    """A turn that ends where the Stop window begins: past the turn, Stop (Follow Lane's
+    steering) is in control in every strategy; the turn network never steers the straight after
+    it (it did in the interpolating ones while Stop's anchor was the goal)."""
+    route = [ins(K.TURN_LEFT, 3.0, 4.0), ins(K.STOP, 5.0, 5.0)]
+    config = cfg(strategy, stop_distance=1.0)
+    for s in (4.0, 4.2, 4.6, 4.95):
+        p = at(config, s, route=route, length=5.0)
+        assert p.current is STOP, (s, p.current)
+        assert cmd(p).steering_angle == OUT[FL].steering
+    inside = at(config, 3.5, route=route, length=5.0)  # in the turn: the turn network steers
+    assert inside.current is TL and cmd(inside).steering_angle == OUT[TL].steering
 
 
 def test_transition_never_flickers_back_to_follow_lane():

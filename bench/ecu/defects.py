@@ -33,7 +33,10 @@ DEFECTS = {
     "rejects-foreign": "the other nodes' route frames counted as UNKNOWN_ID",
     "ignores-id-conflict": "another node's frames under the ECU's identifiers not counted (taken for its loop-back)",
 }
-_UNLIMITED = 1e6  # m/s^2 and rad/s: one tick reaches any target
+# The largest limits an ECU may declare (low_level.LIMIT_RANGES), far beyond any a car follows:
+# 0.2 m/s and 1 rad of change per 10 ms tick, so a step of the commands is taken in a few ticks.
+_UNLIMITED_ACCEL = 20.0  # m/s^2
+_UNLIMITED_STEER_RATE = 100.0  # rad/s
 
 
 class _NoCrcCodec(Codec):
@@ -81,7 +84,7 @@ def make_ecu(codec: Codec, config: EcuConfig, lockstep: bool = True, defect: str
     if defect == "ignores-id-conflict":
         return _IgnoresIdConflictEcu(codec, config, lockstep)
     if defect == "no-rate-limit":
-        limits = dataclasses.replace(config.limits, max_accel=_UNLIMITED, max_decel=_UNLIMITED,
-                                     max_steer_rate=_UNLIMITED)
+        limits = dataclasses.replace(config.limits, max_accel=_UNLIMITED_ACCEL, max_decel=_UNLIMITED_ACCEL,
+                                     max_steer_rate=_UNLIMITED_STEER_RATE)
         return ActuatorEcu(codec, dataclasses.replace(config, limits=limits), lockstep)
     raise ValueError(f"unknown defect {defect!r} (known: {', '.join(DEFECTS)})")

@@ -2,7 +2,7 @@
 the shield: period jitter, lateness, late and missed cycles, ECU gaps, false `ecu_lost`.
 
     python -m bench.benchmarks.realtime_shield [--seconds 15] [--priority 20]
-    python -m bench.benchmarks.realtime_shield --seconds 600     # the 10-minute figure
+    python -m bench.benchmarks.realtime_shield --seconds 600 --configs idle-shielded,busy-shielded   # 10 minutes
 
 Each of four configurations runs `--seconds` of the loop a real-time drive runs: every 10 ms
 `RealTimeCanEcu.actuate` (paced to absolute deadlines, VehicleState every cycle, DriveCommand every
@@ -41,6 +41,20 @@ from .can_loop.common import bench_bus, emulator, fresh_bus, stop_with_totals
 
 HOLD = DriveCommand(0.0, 0.0, Behavior.FOLLOW_LANE)  # the car held still: the plant steps all the same
 CONFIGS = (("idle", False), ("idle", True), ("busy", False), ("busy", True))
+
+
+def config_name(load: str, shielded: bool) -> str:
+    return f"{load}-{'shielded' if shielded else 'unshielded'}"
+
+
+def parse_configs(text: str) -> list[tuple[str, bool]]:
+    """`idle-shielded,busy-shielded` -> the configurations to run, in CONFIGS' order; ValueError naming a bad one."""
+    names = {config_name(*c): c for c in CONFIGS}
+    asked = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in asked if t not in names]
+    if bad or not asked:
+        raise ValueError(f"unknown configuration {', '.join(bad) or '(none)'}; choose from {', '.join(names)}")
+    return [c for c in CONFIGS if config_name(*c) in asked]
 
 
 @dataclasses.dataclass
@@ -120,14 +134,18 @@ def print_results(results: list[LoopResult]) -> None:
     print("  ratios (same run)            jitter p99   late   missed  longest stall")
 
     def row(label, a, b):
+        if a is None or b is None:
+            return  # a configuration not run
         print(f"  {label:<28} {_ratio(a['period_jitter_ms']['p99'], b['period_jitter_ms']['p99']):>10} "
               f"{_ratio(a['late_cycles'], b['late_cycles']):>6} {_ratio(a['missed_cycles'], b['missed_cycles']):>8} "
               f"{_ratio(a['longest_stall_ms'], b['longest_stall_ms']):>14}")
-    row("busy / idle, unshielded", by[("busy", False)], by[("idle", False)])
-    row("busy / idle, shielded", by[("busy", True)], by[("idle", True)])
-    row("shielded / unshielded, busy", by[("busy", True)], by[("busy", False)])
-    row("shielded / unshielded, idle", by[("idle", True)], by[("idle", False)])
-    busy = by[("busy", True)]
+    row("busy / idle, unshielded", by.get(("busy", False)), by.get(("idle", False)))
+    row("busy / idle, shielded", by.get(("busy", True)), by.get(("idle", True)))
+    row("shielded / unshielded, busy", by.get(("busy", True)), by.get(("busy", False)))
+    row("shielded / unshielded, idle", by.get(("idle", True)), by.get(("idle", False)))
+    busy = by.get(("busy", True))
+    if busy is None:
+        return
     print(f"  target (issue 14): busy, shielded, 100 Hz jitter p99 <= 1 ms: {_ms(busy['period_jitter_ms']['p99'])} ms, "
           f"false ecu_lost {next(r.false_ecu_lost for r in results if r.load == 'busy' and r.shielded)}")
 
@@ -136,7 +154,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = OneLineErrorParser(prog="python -m bench.benchmarks.realtime_shield", description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=15.0, help="per configuration (default 15; 600 for 10 minutes)")
     ap.add_argument("--priority", type=int, default=DEFAULT_PRIORITY, help="SCHED_FIFO priority when shielded")
+    ap.add_argument("--configs", default=",".join(config_name(*c) for c in CONFIGS),
+                    help="comma-separated configurations to run (default all four: "
+                         f"{', '.join(config_name(*c) for c in CONFIGS)})")
     args = ap.parse_args(argv)
+    try:
+        configs = parse_configs(args.configs)
+    except ValueError as exc:
+        ap.error(f"argument --configs: {exc}")
     if not (0 < args.seconds <= 3600):
         ap.error(f"argument --seconds: must be in (0, 3600], got {args.seconds:g}")
     if not (1 <= args.priority <= 98):
@@ -144,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     codec = Codec()
     results = []
     with Plant(load_layout("paper"), bench_plant_config()) as plant:
-        for load, shielded in CONFIGS:
+        for load, shielded in configs:
             r = run_loop(codec, plant, args.seconds, load == "busy", args.priority if shielded else 0)
             results.append(LoopResult(load, shielded, args.seconds, r["timing"], r["shield"], r["false_ecu_lost"],
                                       r["emulator"]))

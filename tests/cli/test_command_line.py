@@ -54,6 +54,8 @@ def _bad_input(module: str, *args: str) -> str:
     ("bench.benchmarks.route_query", ["--repeats", "x"], "python -m bench.benchmarks.route_query", "--repeats"),
     ("bench.benchmarks.e2e_profile", ["--frames", "0"], "python -m bench.benchmarks.e2e_profile", "at least 1"),
     ("bench.benchmarks.lockstep", ["--repeats", "0"], "python -m bench.benchmarks.lockstep", "--repeats must be"),
+    ("bench.benchmarks.realtime_shield", ["--configs", "busy-shielded,calm"],
+     "python -m bench.benchmarks.realtime_shield", "argument --configs: unknown configuration calm"),
 ])
 def test_bad_input_is_one_line_and_exit_2_on_every_entry_point(module, args, prog, says):
     line = _bad_input(module, *args)

@@ -23,7 +23,7 @@ from track_tiles.layout import LayoutError
 
 from bench.bus.capture import OnCaptureLoss
 from bench.bus.selection import add_bus_arguments
-from bench.drive.config import Clock, EcuKind, PilotKind, RunConfig, build_config
+from bench.drive.config import Clock, EcuKind, Figures, PilotKind, RunConfig, build_config
 from bench.output import OutputError, check_writable, writing
 
 from bench.arguments import OneLineErrorParser
@@ -33,7 +33,8 @@ RUN_FLAGS = ("layout", "route", "texture_px_per_m", "turn_max_radius", "time_lim
              "interface", "channel", "run_id", "capture_formats", "clock", "fault_drop_pct", "fault_corrupt_pct",
              "fault_duplicate_pct", "fault_delay_pct", "fault_delay_cycles", "fault_seed", "pilot", "weights",
              "regime", "ecu_max_decel", "ecu_max_accel", "grip", "turn_distance", "blend_steering", "interpolation",
-             "interpolation_distance", "camera_backend", "video", "route_requests", "on_capture_loss", "rt_priority")
+             "interpolation_distance", "camera_backend", "video", "route_requests", "on_capture_loss", "rt_priority",
+             "figures")
 
 # Commands with their own command line: name -> (module with main(argv, prog), help in `python -m bench --help`)
 DELEGATED = {
@@ -49,6 +50,7 @@ DELEGATED = {
     "closed-loop": ("bench.evaluation.closed_loop",
                     "each network alone on its own manoeuvre, on layouts no training data came from"),
     "bus": ("bench.bus.selection", "which CAN bus a run would use here, and why"),
+    "figures": ("bench.drive.run_figures", "draw a run folder's route.png, speed.png, path.png (runs that drew none)"),
 }
 
 
@@ -343,6 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--interpolation-distance", type=float, help="m, with --interpolation interpolation_distance")
     s.add_argument("--camera-backend", choices=("tiny", "homography"),
                    help="camera renderer (default homography: same ground image as TinyRenderer, 4.6x faster)")
+    s.add_argument("--figures", choices=_values(Figures),
+                   help="which runs draw route.png, speed.png, path.png: all (default), not-clean, none "
+                        "(`python -m bench figures RUN` draws them later; the report draws its own)")
     s.add_argument("--video", action="store_true", default=None,
                    help="also write video.mp4 per run: chase view and car camera, behaviour and blend shown")
     s.add_argument("--route-requests", metavar="T@X,Y;...",

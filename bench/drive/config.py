@@ -5,7 +5,7 @@ line flags. Unknown keys and wrong types are errors that name the file and the k
 in a config file never silently falls back to a default. Every number must be finite and inside
 the interval `RUN_RANGES` gives it (`selector/config_checks.py`): the error names the key, and
 the file and line (or the flag) it came from. The choices are enums (`Strategy`, `PilotKind`,
-`EcuKind`, `Clock`, `CoefficientMode`, `OnCaptureLoss`): a file or a flag gives their values as
+`EcuKind`, `Clock`, `CoefficientMode`, `OnCaptureLoss`, `Figures`): a file or a flag gives their values as
 strings, config.json records them as those strings. config.json is strict JSON (no NaN, no
 Infinity). The bus fields are python-can's own options (`-i/--interface`, `-c/--channel`,
 `--bus-kwargs`) plus the bench's `--run-id`, with the same names as keys.
@@ -36,7 +36,7 @@ from bench.nodes.faults import FaultConfig
 from bench.nodes.route_link import parse_route_requests
 from .regime import Regime, load_regime
 
-__all__ = ["Clock", "EcuKind", "PilotKind", "RUN_RANGES", "RunConfig", "Strategy", "build_config"]
+__all__ = ["Clock", "EcuKind", "Figures", "PilotKind", "RUN_RANGES", "RunConfig", "Strategy", "build_config"]
 
 
 class PilotKind(enum.StrEnum):
@@ -52,6 +52,14 @@ class EcuKind(enum.StrEnum):
     EMULATOR = "emulator"  # our emulator process on the bus, started by the run
     EXTERNAL = "external"  # an ECU already on the bus (a real one); the run starts none
     INPROCESS = "inprocess"  # the same ECU logic and frames in the bench's process, no bus
+
+
+class Figures(enum.StrEnum):
+    """Which runs draw route.png, speed.png and path.png (bench/drive/run_figures.py)."""
+
+    ALL = "all"  # every run (a single run's default)
+    NOT_CLEAN = "not-clean"  # only runs that were not clean: the ones a user opens (a campaign's default)
+    NONE = "none"  # no run; `python -m bench figures RUN` draws them later
 
 
 class Clock(enum.StrEnum):
@@ -126,6 +134,7 @@ class RunConfig:
     interpolation: CoefficientMode = CoefficientMode.TURN_DISTANCE  # coefficient from the turn_distance (the paper's) or interpolation_distance
     interpolation_distance: float = 1.0  # m, for interpolation = "interpolation_distance"
     camera_backend: str = "homography"  # tiny (TinyRenderer) or homography (same ground image, 4.6x faster)
+    figures: Figures = Figures.ALL  # which runs draw route.png, speed.png, path.png (all | not-clean | none)
     video: bool = False  # write video.mp4: chase view and car camera with behaviour and blend
     route_requests: str = ""  # scripted command centre: "T@X,Y; ..." new goals at run times T (s)
     on_capture_loss: OnCaptureLoss = OnCaptureLoss.CONTINUE  # the capture process ended mid-drive: continue | stop

@@ -22,11 +22,11 @@ from typing import Sequence
 
 import numpy as np
 
-from selector.route import InstructionKind, Route
+from selector.route import Route
 from selector.route_planner import RoutePlanner
 from track_tiles.layout import Layout, load_layout, route_pose_world
 from track_tiles.opendrive_export import write_opendrive
-from track_tiles.render import Canvas, ground_texture, render_picture
+from track_tiles.render import ground_texture
 from track_tiles.spec import DEFAULT_SPEC
 from track_tiles.surface import RoadSurface
 from can_dbc.codec import Codec
@@ -37,7 +37,7 @@ from bench.bus.selection import BusConfig, new_run_id, open_bus, resolve_bus_con
 from bench.bus.capture import CaptureWatch, start_capture
 from bench.bus.child import ChildProcess
 from selector.config_checks import ConfigError
-from .config import Clock, EcuKind, PilotKind, RunConfig
+from .config import Clock, EcuKind, Figures, PilotKind, RunConfig
 from bench.nodes.cycle_timing import not_applicable
 from bench.nodes.ecu_link import CanEcu, InProcessEcu, RealTimeCanEcu
 from bench.nodes.rt_shield import RealTimeShield
@@ -45,24 +45,17 @@ from bench.nodes.route_link import RouteService, ScriptedCommandCentre, parse_ro
 from bench.nodes.faults import make_injector
 from .loop import DriveConfig, DriveInterrupted, DriveOutputError, DriveResult, drive
 from .expert import ExpertDriver, expert_config
-from .figures import path_overlay, speed_figure
+from .figures import speed_figure
 from .metrics import read_time_series
 from .pilot import Pilot, PilotResults
 from .plant_setup import plant_config_for
+from .run_figures import path_figure, route_figure, wanted
 from .regime import RegimeCheck
 from .run_folder import (EVENTS, PATH_PNG, ROUTE_PNG, ROUTE_REQUESTS, SERIES, SPEED_PNG, SUMMARY, SWITCHES, VIDEO,
                          RunFolder)
 from bench.output import OutputError, writing
 from bench.plant.simulator import Plant, PlantConfig
 from .video import RunVideo
-
-INSTRUCTION_RGB = {
-    InstructionKind.TURN_LEFT: (30, 90, 220),
-    InstructionKind.TURN_RIGHT: (230, 120, 20),
-    InstructionKind.CROSS: (150, 40, 170),
-    InstructionKind.STOP: (220, 30, 30),
-}
-
 
 @dataclass(frozen=True)
 class PreparedRun:
@@ -71,7 +64,7 @@ class PreparedRun:
     texture_path: Path
     route: Route
     route_json: Path
-    route_png: Path
+    route_png: Path | None  # None: not drawn (yet), as the run's `figures` asks
     plan_ms: float
     planner: RoutePlanner  # for the command centre's route requests during the drive
 
@@ -101,8 +94,10 @@ def prepare(config: RunConfig) -> PreparedRun:
         "length_m": route.length,
         "instructions": [i.to_dict() for i in route.instructions],
     })
-    with writing(folder / ROUTE_PNG):
-        route_png = render_picture(layout, folder / ROUTE_PNG, overlay=lambda c: draw_route(c, route))
+    route_png = None
+    if wanted(config.figures, None):  # else drawn after the drive if its outcome asks for it
+        with writing(folder / ROUTE_PNG):
+            route_png = route_figure(layout, route, folder / ROUTE_PNG)
     return PreparedRun(layout, map_path, texture_path, route, route_json, route_png, plan_ms, planner)
 
 
@@ -320,7 +315,8 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
             if extra["ecu_rejects"].get("ID_CONFLICT"):
                 log(f"ecu      {extra['ecu_rejects']['ID_CONFLICT']} frames under the ECU's identifiers from another "
                     "node (ID_CONFLICT): a second sender on the bus")
-            driven, failures = _write_results(folder, run, pilot, result, routes, extra, bus_desc, title)
+            driven, failures = _write_results(folder, run, pilot, result, routes, extra, bus_desc, title,
+                                              config.figures)
     if isinstance(ended, DriveInterrupted):
         raise RunInterrupted(driven)
     if isinstance(ended, DriveOutputError):
@@ -331,9 +327,9 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
 
 
 def _write_results(folder: RunFolder, run: PreparedRun, pilot: Pilot, result: DriveResult, routes: RouteService,
-                   extra: dict, bus_desc: str, title: str) -> tuple[DrivenRun, list[OutputError]]:
-    """summary.json and events.json first, then the rest; a file the folder cannot take is noted
-    (and named in the run's error), the others are still tried."""
+                   extra: dict, bus_desc: str, title: str, policy: Figures) -> tuple[DrivenRun, list[OutputError]]:
+    """summary.json and events.json first, then the rest (the figures as `policy` asks); a file the
+    folder cannot take is noted (and named in the run's error), the others are still tried."""
     failures: list[OutputError] = []
 
     def attempt(path: Path, write):
@@ -359,12 +355,12 @@ def _write_results(folder: RunFolder, run: PreparedRun, pilot: Pilot, result: Dr
     if pilot_results.switches is not None:
         attempt(folder / SWITCHES, lambda: folder.write_switches([m.to_dict() for m in switches]))
     attempt(folder / ROUTE_REQUESTS, lambda: folder.write_route_requests(routes.to_dict()))
-    attempt(folder / SPEED_PNG, lambda: speed_figure(series, folder / SPEED_PNG, title))
-
-    def overlay(canvas: Canvas) -> None:
-        path_overlay(canvas, series)
-        draw_route_requests(canvas, [d for _, d in routes.decisions])
-    attempt(folder / PATH_PNG, lambda: render_picture(run.layout, folder / PATH_PNG, overlay=overlay))
+    if wanted(policy, bool(summary.get("clean"))):
+        if run.route_png is None:
+            attempt(folder / ROUTE_PNG, lambda: route_figure(run.layout, run.route, folder / ROUTE_PNG))
+        attempt(folder / SPEED_PNG, lambda: speed_figure(series, folder / SPEED_PNG, title))
+        decisions = [d.to_dict() for _, d in routes.decisions]
+        attempt(folder / PATH_PNG, lambda: path_figure(run.layout, series, decisions, folder / PATH_PNG))
     driven = DrivenRun(result, folder, summary, bus_desc, extra["capture"], tuple(e.path.name for e in failures))
     return driven, failures
 
@@ -398,30 +394,6 @@ def _with_video(sink, video: RunVideo, pilot: Pilot):
             sink(t, image)
         video.add(t, image, pilot.status_text())
     return both
-
-
-def draw_route(canvas: Canvas, route: Route) -> None:
-    """The route's centre line in yellow, each instruction's stretch in its colour, numbered."""
-    xy = np.stack([route.x, route.y], axis=1)
-    canvas.polyline(xy, (250, 210, 40), 3)
-    for n, ins in enumerate(route.instructions, start=1):
-        mask = (route.s >= ins.s_start) & (route.s <= ins.s_end)
-        rgb = INSTRUCTION_RGB[ins.kind]
-        if mask.sum() >= 2:
-            canvas.polyline(xy[mask], rgb, 5)
-        i = int(np.searchsorted(route.s, ins.s_start))
-        i = min(i, len(route.s) - 1)
-        canvas.dot((route.x[i], route.y[i]), 6, rgb)
-        canvas.text((route.x[i] + 0.08, route.y[i] + 0.08), f"{n} {ins.kind.name}", rgb)
-
-
-def draw_route_requests(canvas: Canvas, decisions) -> None:
-    """The command centre's goals: green accepted, grey rejected, labelled R<id>."""
-    for d in decisions:
-        rgb = (40, 200, 80) if d.accepted else (150, 150, 150)
-        canvas.dot(d.request.goal, 7, rgb)
-        canvas.text((d.request.goal[0] + 0.08, d.request.goal[1] + 0.08),
-                    f"R{d.request.request_id}" + ("" if d.accepted else f" {d.reason.name}"), rgb)
 
 
 def format_route(route: Route) -> str:

@@ -48,7 +48,7 @@ from track_tiles.layout import Layout, load_layout
 from track_tiles.network import build_network
 
 from bench.arguments import OneLineErrorParser
-from bench.drive.config import EcuKind, RunConfig, build_config
+from bench.drive.config import EcuKind, Figures, RunConfig, build_config
 from bench.output import OutputError, check_writable
 
 
@@ -408,6 +408,10 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=90.0, help="simulated seconds per run (default 90)")
     p.add_argument("--weights", default="",
                    help="networks' weights folder (default: the run's regime's, nets/weights/robust)")
+    p.add_argument("--figures", choices=[f.value for f in Figures], default=Figures.NOT_CLEAN.value,
+                   help="which runs draw route.png, speed.png, path.png: not-clean (default: the runs a user "
+                        "opens; a quarter of a short run's time and most of its bytes), all, none; "
+                        "`python -m bench figures RUN` draws them later")
     add_regime_map_arguments(p)
     return p
 
@@ -417,7 +421,8 @@ CAMPAIGN_LAYOUTS = ("paper", "city", f"random:{HOLDOUT_SEED_BASE + 1}", f"random
 
 def base_settings(args: argparse.Namespace) -> dict:
     """The RunConfig values every run of the command line shares (only those it gave)."""
-    base = {"ecu": args.ecu, "time_limit": args.time_limit, "weights": args.weights, "regime": args.regime}
+    base = {"ecu": args.ecu, "time_limit": args.time_limit, "weights": args.weights, "regime": args.regime,
+            "figures": args.figures}
     return {k: v for k, v in base.items() if v is not None}
 
 

@@ -2,7 +2,7 @@
 
 Each planned run is identified by `run_key`: a hash of its full RunConfig (every field, defaults
 included; the layout, a regime file and the weights folder by their content; not where the run
-is written). A run folder whose `campaign_run.json` carries that hash
+is written, nor which figures it draws). A run folder whose `campaign_run.json` carries that hash
 and no error is finished: a rerun with the same arguments skips it and runs what is missing; a
 changed configuration has another hash, so its folder is run again (cleared first). A run that
 errors (the bench broke, not the car; or a worker lost after Ray's own retries) is run again
@@ -52,6 +52,7 @@ def run_key(task) -> tuple[str, str]:
     config = RunConfig(**task.settings())
     values = config.to_dict()
     values.pop("out")
+    values.pop("figures")  # which PNGs a run draws does not change what it is
     values["layout"] = _file_hash(config.layout) or _shipped_layout_hash(config.layout)
     values["regime"] = _file_hash(config.regime) or config.regime
     weights = weights_hash(config.weights_folder())

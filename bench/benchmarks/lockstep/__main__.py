@@ -10,7 +10,8 @@
    series.csv are the same (they must be: the same images, the same frames).
 3. The campaign's runs per minute: `--campaign-runs` runs of the evaluation campaign
    (`bench.evaluation.campaign.run_task`, seeded routes on the paper layout, over the bus, one
-   worker) before and now.
+   worker) before (every run drew its figures), now with every run's figures, and now as a
+   campaign runs by default (figures only for the runs that were not clean).
 The machine is shared: the ratios measured side by side are the figures; the load is printed.
 """
 
@@ -159,25 +160,29 @@ def network_rtf(repeats: int, strategy: str) -> None:
 def campaign(runs: int) -> None:
     from bench.evaluation.campaign import default_arms, plan_tasks, run_task
 
-    walls = {p: 0.0 for p in PATHS}
-    done = {p: 0 for p in PATHS}
-    ok = {p: 0 for p in PATHS}
+    # before: every run drew its figures; now: the campaign's default draws them only for runs not clean
+    variants = (("before", "all"), ("now", "all"), ("now", "not-clean"))
+    walls = {v: 0.0 for v in variants}
+    done = {v: 0 for v in variants}
+    ok = {v: 0 for v in variants}
     with tempfile.TemporaryDirectory(prefix="lockstep_campaign_") as tmp:
         arms = [a for a in default_arms() if a.name == "basic"]
-        for i, name in enumerate(PATHS + PATHS[::-1]):
-            tasks = plan_tasks(Path(tmp) / f"{name}-{i}", ["paper"], max(1, runs // 2), arms, {}, seed=14)
+        for i, (name, figures) in enumerate(variants + variants[::-1]):
+            tasks = plan_tasks(Path(tmp) / f"{name}-{figures}-{i}", ["paper"], max(1, runs // 2), arms,
+                               {"figures": figures}, seed=14)
             with path(name):
                 t0 = time.perf_counter()
                 rows = [run_task(t) for t in tasks]
-                walls[name] += time.perf_counter() - t0
-            done[name] += len(rows)
-            ok[name] += sum(1 for r in rows if not r.get("error"))
+                walls[name, figures] += time.perf_counter() - t0
+            done[name, figures] += len(rows)
+            ok[name, figures] += sum(1 for r in rows if not r.get("error"))
     print(f"== 3. the campaign's runs per minute (run_task, seeded routes on paper, basic, over the bus, one worker; "
-          f"{done['now']} runs per path, interleaved)")
-    per_min = {p: done[p] / walls[p] * 60 for p in PATHS}
-    print(f"  before {per_min['before']:.1f} runs/min, now {per_min['now']:.1f} runs/min: "
-          f"{per_min['now'] / per_min['before']:.2f}x ({ok['before']}/{done['before']} and {ok['now']}/{done['now']} "
-          "without error)")
+          f"{done['now', 'all']} runs per variant, interleaved)")
+    per_min = {v: done[v] / walls[v] * 60 for v in variants}
+    before = per_min["before", "all"]
+    for v in variants:
+        print(f"  {v[0]:<6} figures {v[1]:<9} {per_min[v]:5.1f} runs/min: {per_min[v] / before:.2f}x of before "
+              f"({ok[v]}/{done[v]} without error)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,7 +6,8 @@ Per plant cycle (10 ms, the VehicleState / ActuatorCommand cycle of the DBC):
   - the ECU gets the DriveCommand (when one is due) and the VehicleState, and answers with the
     ActuatorCommand the plant then applies (`bench.nodes.ecu_link`: in process, or over a CAN bus);
   - the plant steps.
-End conditions: at the goal and stopped (success), a wheel on grass (failed), the ECU lost (the
+End conditions: at the goal and stopped (success), a wheel on grass (failed), the car off its
+route (another road, or off its lane for half a second: failed, `OffRouteWatch`), the ECU lost (the
 bench brakes the car itself and records until it stands, failed), the time limit; the capture
 lost with `on_capture_loss` stop (braked to a standstill through the ECU, failed); Ctrl-C
 (`DriveInterrupted`) and a run folder that cannot take the time series (`DriveOutputError`):
@@ -43,8 +44,8 @@ from bench.nodes.ecu_link import Actuation, EcuLost
 from bench.output import OutputError
 from bench.nodes.route_link import RouteService
 from .pilot import Pilot
-from .metrics import (COLUMNS, Event, EventDetector, EventKind, Summary, TimeSeriesWriter, read_time_series,
-                      summarise, wheel_lateral_offsets)
+from .metrics import (COLUMNS, Event, EventDetector, EventKind, OffRouteWatch, Summary, TimeSeriesWriter,
+                      read_time_series, summarise, wheel_lateral_offsets)
 from bench.plant.simulator import Plant
 from bench.plant.signals import ActuatorInput, PlantState
 
@@ -70,6 +71,7 @@ class DriveConfig:
     goal_tolerance: float = 0.15  # m: the rear axle's distance from the route's end point
     stopped_speed: float = 0.05  # m/s
     stop_on_leaving_road: bool = True
+    stop_on_leaving_route: bool = True  # the car took another road or stayed off its lane (OffRouteWatch)
     failsafe_brake_s: float = 2.0  # after losing the ECU: how long the bench brakes the car itself
     rearm_after_safe_stop: bool = True  # the bench, as supervisor, re-arms an ECU that went to SAFE_STOP
     on_capture_loss: OnCaptureLoss = OnCaptureLoss.CONTINUE
@@ -156,6 +158,7 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
     state = plant.reset(x0, y0, yaw0, speed=start_speed)
     tracker = RouteTracker(route)
     detector = EventDetector(plant.track)
+    route_watch = OffRouteWatch()
     max_cycles = int(math.ceil(config.time_limit * plant.config.control_hz))
     progress: RouteProgress | None = None
     cycle = 0
@@ -173,8 +176,11 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
                 if cycle % pilot_every == 0:
                     progress = tracker.update(state.x, state.y, state.yaw)
                     if route_service is not None:
+                        was = tracker
                         route, tracker, progress = _serve_routes(route_service, actuation, pilot, detector, state,
                                                                  route, tracker, progress)
+                        if tracker is not was:
+                            route_watch.reset()
                     if capture is not None:
                         lost = capture.check(state.t)
                         if lost is not None:
@@ -188,6 +194,10 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
                     last_cmd = cmd
                     new = recorder.record(state, cmd, progress, route)
                     if config.stop_on_leaving_road and any(e.kind is EventKind.LEFT_ROAD for e in new):
+                        break
+                    off_route = route_watch.check(state.t, progress)
+                    if off_route is not None and config.stop_on_leaving_route:
+                        detector.add(Event(state.t, EventKind.OFF_ROUTE, progress.s, off_route))
                         break
                     stopped = abs(state.speed) <= config.stopped_speed
                     if route.length - progress.s <= config.goal_tolerance and stopped:

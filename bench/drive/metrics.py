@@ -22,6 +22,10 @@ Events (edge-triggered: one event when a condition starts, not one per cycle):
   with `on_capture_loss` stop);
 - INTERRUPTED: Ctrl-C (SIGINT) ended the drive;
 - OUTPUT_FAILED: the run folder could not take the time series any more (disk full): the drive ended;
+- OFF_ROUTE: the car left its route while still on the tarmac: its centre beyond the tracker's
+  off-route tolerance (half the lane width + 0.15 m) for `OffRouteWatch.sustain_s`, or found by the
+  tracker's whole-route search farther along (or back) the route than it could have driven (it took
+  another road that meets the route elsewhere); the run ends there, failed ("left its route");
 - DESTINATION: at the goal (the rear axle within `goal_tolerance` of the route's end point) and stopped;
 - MISSED_GOAL: stopped at the end of the route but farther than `goal_tolerance` from its end
   point (an overshoot: the route tracker's s saturates at the route's length, so the distance to
@@ -58,6 +62,7 @@ import numpy as np
 
 from selector.behaviors import Behavior
 from selector.interface import EntryInterface, VehicleState
+from selector.route_tracker import RouteProgress
 from track_tiles.spec import DEFAULT_SPEC, TrackSpec
 from vehicle_urdf.car_spec import G, CarSpec
 
@@ -85,6 +90,7 @@ class EventKind(enum.Enum):
     INTERRUPTED = "interrupted"
     OUTPUT_FAILED = "output_failed"
     BENCH_OVERRUN = "bench_overrun"  # real time: the bench, not the ECU, was late
+    OFF_ROUTE = "off_route"  # the car left its route (another road, or off its lane for long): the run ends
 
 
 @dataclass(frozen=True)
@@ -204,6 +210,42 @@ class EventDetector:
         self.events.append(event)
 
 
+@dataclass
+class OffRouteWatch:
+    """Whether the car has left its route, from the tracker's progress every pilot cycle.
+
+    Without it a car that takes another road is tracked wherever the road meets the route again
+    (often its goal), and the selector is given instructions of a road the car is not on: the run
+    then fails for a reason it did not have ("stopped past the goal"). Measured on the paper
+    preset's regime map (1,125 runs): no successful run was off its lane for more than 0.2 s or
+    relocated by more than 0.3 m (`bench/drive/README.md`).
+    """
+
+    sustain_s: float = 0.5  # s: off the tracker's tolerance this long
+    jump_m: float = 0.3  # m: a whole-route search that moves the car this far along the route
+    _since: float | None = None
+    _last_s: float | None = None
+
+    def reset(self) -> None:
+        """A new route (a route request accepted): its progress starts afresh."""
+        self._since = self._last_s = None
+
+    def check(self, t: float, progress: RouteProgress) -> str | None:
+        """The event's detail when the car has left its route at this cycle, else None."""
+        left = None
+        if progress.reacquired and self._last_s is not None and abs(progress.s - self._last_s) > self.jump_m:
+            left = (f"found {progress.s - self._last_s:+.2f} m along the route from where it was "
+                    f"(s {self._last_s:.2f} -> {progress.s:.2f} m): on another road")
+        if progress.off_route:
+            self._since = t if self._since is None else self._since
+            if left is None and t - self._since >= self.sustain_s - 1e-9:
+                left = f"{abs(progress.lateral_offset):.2f} m off the route's lane centre for {t - self._since:.2f} s"
+        else:
+            self._since = None
+        self._last_s = progress.s
+        return left
+
+
 # ----------------------------------------------------------------------------- summary
 
 LAUNCH_TOLERANCE = 0.05  # m/s: the car has reached its commanded speed when this close to it
@@ -307,6 +349,8 @@ def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_leng
         reason = "left the road"
     elif collisions:
         reason = "collision"
+    elif EventKind.OFF_ROUTE in kinds:
+        reason = "left its route"
     elif EventKind.MISSED_GOAL in kinds:
         reason = "stopped past the goal (" + next(e.detail for e in events if e.kind is EventKind.MISSED_GOAL) + ")"
     elif EventKind.ECU_LOST in kinds:

@@ -153,7 +153,7 @@ def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margi
                                InProcessEcu(codec), DriveConfig(time_limit=60.0), frame_sink=pilot.on_frame)
             end = window.s_end + margin
             bad = [e for e in result.events if window.s_start <= e.s <= end and e.kind in
-                   (EventKind.LANE_DEPARTURE, EventKind.LEFT_ROAD, EventKind.COLLISION)]
+                   (EventKind.LANE_DEPARTURE, EventKind.LEFT_ROAD, EventKind.COLLISION, EventKind.OFF_ROUTE)]
             series = read_time_series(result.series_path)
             inside = (series["s"] >= window.s_start) & (series["s"] <= end)
             reached = bool(series["s"].max() >= end)

@@ -17,8 +17,10 @@ from bench.drive.plant_setup import bench_plant_config
 from bench.plant.simulator import Plant
 from selector.route import RoutingError
 from selector.route_planner import RoutePlanner
+from selector.route_tracker import RouteTracker
 from track_tiles.generator import random_layout
-from track_tiles.layout import Layout, load_layout, route_pose_world, shipped_layouts
+from track_tiles.catalogue import Side
+from track_tiles.layout import Layout, RoutePose, load_layout, route_pose_world, shipped_layouts
 from track_tiles.network import build_network
 from track_tiles.opendrive_export import write_opendrive
 from track_tiles.spec import DEFAULT_SPEC
@@ -102,3 +104,37 @@ def test_expert_on_random_routes_of_random_layouts(tmp_path):
     failures = [r for r in results if not r.success]
     assert rate >= 0.95, failures
     assert tried < 200
+
+
+class _OwnRoutePilot:
+    """The expert on its own route, whatever route the drive tracks (every other part the expert's)."""
+
+    def __init__(self, route):
+        self._expert, self._tracker = ExpertDriver(route, ExpertConfig()), RouteTracker(route)
+
+    def command(self, x, y, yaw, speed, progress):
+        return self._expert.command(x, y, yaw, speed, self._tracker.update(x, y, yaw))
+
+    def __getattr__(self, name):
+        return getattr(self._expert, name)
+
+
+def test_a_car_that_takes_another_road_has_left_its_route(tmp_path):
+    """The expert drives a route that turns right at the crossing the tracked route goes straight
+    over: the run ends there, failed, "left its route" (before, the tracker found the car wherever
+    the other road met the route again and the run failed for a reason it did not have)."""
+    layout = load_layout("paper")
+    route = _default_route(layout, tmp_path)
+    start = route_pose_world(layout, layout.routes["default"].start, OFFSET)
+    other = _planner(layout, tmp_path).plan(start, route_pose_world(layout, RoutePose((7, 6), Side.N), OFFSET)[:2])
+    assert [i.kind.name for i in other.instructions][:3] == ["TURN_LEFT", "TURN_LEFT", "TURN_RIGHT"]
+    assert [i.kind.name for i in route.instructions][:3] == ["TURN_LEFT", "TURN_LEFT", "CROSS"]
+    crossing = route.instructions[2]
+    with Plant(layout, bench_plant_config()) as plant:
+        result = drive(plant, route, _OwnRoutePilot(other), RoadSurface(layout), tmp_path / "s.csv",
+                       InProcessEcu(Codec()))
+    off = [e for e in result.events if e.kind is EventKind.OFF_ROUTE]
+    assert len(off) == 1 and off[0] is result.events[-1], result.events
+    assert crossing.s_start <= off[0].s <= crossing.s_end + 0.5, (off[0], crossing)
+    assert not result.summary.success and result.summary.reason == "left its route"
+    assert EventKind.LEFT_ROAD not in {e.kind for e in result.events}  # on the tarmac all along

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from bench.drive.metrics import (COLUMNS, Event, EventDetector, EventKind, TimeSeriesWriter, lane_bounds,
-                                 read_time_series, summarise, wheel_lateral_offsets)
+from bench.drive.metrics import (COLUMNS, Event, EventDetector, EventKind, OffRouteWatch, TimeSeriesWriter,
+                                 lane_bounds, read_time_series, summarise, wheel_lateral_offsets)
 from selector.behaviors import Behavior
 from track_tiles.layout import load_layout
 from track_tiles.spec import DEFAULT_SPEC
@@ -110,3 +111,41 @@ def test_road_surface():
     # Bottom row straight at y = 0.5: lanes on the road, grass in the middle block and outside.
     assert surface.on_road(np.array([[1.5, 0.4], [1.5, 0.6], [1.5, 0.5 + 0.24]])).all()
     assert not surface.on_road(np.array([[2.5, 1.5], [1.5, 0.5 + 0.3], [-1.0, 0.5], [2.05, 1.05]])).any()
+
+
+def _at(s: float, off: bool = False, reacquired: bool = False, lateral: float = 0.0):
+    """The parts of a RouteProgress the off-route watch reads."""
+    return SimpleNamespace(s=s, off_route=off, reacquired=reacquired, lateral_offset=lateral)
+
+
+def test_off_route_after_half_a_second_off_the_lane_and_not_before():
+    watch = OffRouteWatch(sustain_s=0.5)
+    assert watch.check(0.0, _at(1.0)) is None
+    assert [watch.check(t, _at(1.0 + t, off=True, lateral=0.3)) for t in (0.02, 0.3, 0.5)] == [None, None, None]
+    assert watch.check(0.52, _at(1.5, off=True, lateral=0.31)) == "0.31 m off the route's lane centre for 0.50 s"
+    back = OffRouteWatch(sustain_s=0.5)  # off for 0.48 s, back on, off again: the clock starts again
+    for t in (0.0, 0.24, 0.48):
+        assert back.check(t, _at(t, off=True)) is None
+    assert back.check(0.5, _at(0.5)) is None
+    assert back.check(0.52, _at(0.52, off=True)) is None and back.check(0.98, _at(0.98, off=True)) is None
+
+
+def test_off_route_when_the_whole_route_search_moves_the_car_along_the_route():
+    watch = OffRouteWatch(jump_m=0.3)
+    assert watch.check(0.0, _at(0.0, reacquired=True)) is None  # the first fix is a whole-route search
+    assert watch.check(0.02, _at(0.02)) is None
+    assert watch.check(0.04, _at(0.30, reacquired=True)) is None  # 0.28 m: still where it could be
+    assert watch.check(0.06, _at(3.9, reacquired=True)) == (
+        "found +3.60 m along the route from where it was (s 0.30 -> 3.90 m): on another road")
+    assert OffRouteWatch().check(0.0, _at(5.0)) is None
+    moved = OffRouteWatch()
+    moved.check(0.0, _at(5.0))
+    assert moved.check(0.02, _at(1.0)) is None  # the windowed tracker's own step is no relocation
+    moved.reset()  # a new route: its s starts again
+    assert moved.check(0.04, _at(0.0, reacquired=True)) is None
+
+
+def test_left_its_route_is_a_failure_reason():
+    s = series(lateral_offset=[0, 0], target_speed=[1, 1], speed=[1, 1], progress=[0.0, 0.4])
+    out = summarise(s, [Event(0.02, EventKind.OFF_ROUTE, 1.0, "on another road")], 5.0)
+    assert not out.success and out.reason == "left its route"

@@ -2,6 +2,7 @@
 this machine, in one run, and what a run costs besides its drive.
 
     python -m bench.benchmarks.campaign_engines [--routes 4] [--strategies basic,interpolation] [--ecu emulator]
+                                                [--figures not-clean]
 
 The same campaign (seeded routes of the `loop` layout x strategies, lockstep) twice: the local
 engine with 2 worker processes, then a two-node Ray cluster started here (a head and a second
@@ -76,13 +77,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ecu", default="emulator", choices=("emulator", "inprocess"))
     ap.add_argument("--time-limit", type=float, default=30.0)
     ap.add_argument("--memory-runs", type=int, default=1000)
+    ap.add_argument("--figures", default="not-clean", choices=("all", "not-clean", "none"),
+                    help="which runs draw their PNGs (default not-clean, the campaign's default)")
     args = ap.parse_args(argv)
     from bench.benchmarks.ray_cluster import RayCluster
     from bench.evaluation.campaign import default_arms, run_campaign
     from bench.evaluation.engines import RayEngine
 
     arms = default_arms(args.strategies.split(","))
-    base = {"ecu": args.ecu, "time_limit": args.time_limit}
+    base = {"ecu": args.ecu, "time_limit": args.time_limit, "figures": args.figures}
     with tempfile.TemporaryDirectory(prefix="campaign-engines-") as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
@@ -113,8 +116,9 @@ def main(argv: list[str] | None = None) -> int:
         memory = driver_memory(first, args.memory_runs, tmp / "memory")
     errors = sum(1 for r in rows + rows_ray if r.get("error"))
     per_min_local, per_min_ray = n / local * 60, n / ray_wall * 60
-    print(f"campaign of {n} runs (loop, {args.routes} routes x {len(arms)} strategies, ECU {args.ecu}, lockstep), "
-          f"{errors} errors")
+    clean = sum(1 for r in rows if str(r.get("clean")) in ("True", "true", "1"))
+    print(f"campaign of {n} runs (loop, {args.routes} routes x {len(arms)} strategies, ECU {args.ecu}, lockstep, "
+          f"figures {args.figures}; {clean} clean), {errors} errors")
     print(f"  local pool, 2 workers:        {per_min_local:6.1f} runs/min ({local:.1f} s)")
     print(f"  Ray, 2 nodes x 1 CPU:         {per_min_ray:6.1f} runs/min ({ray_wall:.1f} s; cluster up in {up:.1f} s, "
           f"joined and checked in {joined:.1f} s)")

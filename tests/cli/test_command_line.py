@@ -44,6 +44,8 @@ def _bad_input(module: str, *args: str) -> str:
     ("bench", ["record", "--workers", "x"], "python -m bench record", "argument --workers: invalid int value"),
     ("bench", ["closed-loop", "--trials", "x"], "python -m bench closed-loop", "argument --trials: invalid int"),
     ("bench", ["bus", "-i", "x"], "python -m bench bus", "argument -i/--interface: invalid choice"),
+    ("bench", ["figures"], "python -m bench figures", "the following arguments are required: runs"),
+    ("bench", ["eval", "--figures", "some"], "python -m bench eval", "argument --figures: invalid choice"),
     ("bench.ecu.emulator", ["--bogus"], "python -m bench emulator", "unrecognized arguments: --bogus"),
     ("bench.bus", ["--bogus"], "python -m bench bus", "unrecognized arguments: --bogus"),
     ("bench.bus.capture", [], "python -m bench.bus.capture", "the following arguments are required: --out"),

@@ -21,6 +21,13 @@ RAY = str(Path(sys.executable).with_name("ray"))
 ROOT = Path(__file__).resolve().parents[2]  # the checkout: where the nodes start (their workers' folder)
 
 
+def _cause(log: str) -> str:
+    """The line of a `ray start` log that says why it failed (its last error line), else its last line."""
+    lines = [ln.strip() for ln in log.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if re.search(r"error|exception|failed|address already in use", ln, re.I)]
+    return (errors or lines or ["(empty log)"])[-1][:300]
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -57,7 +64,7 @@ class RayCluster:
             if m:
                 return m.group(0)
             if proc.poll() is not None:
-                raise RuntimeError(f"ray start exited {proc.returncode}: {text[-2000:]}")
+                raise RuntimeError(f"ray start exited {proc.returncode}: {_cause(text)}\n{text[-2000:]}")
             time.sleep(0.5)
         raise RuntimeError(f"ray start did not come up in {timeout} s: {text[-2000:]}")
 

@@ -24,17 +24,24 @@ def cluster():
     ray = pytest.importorskip("ray", reason="ray is not installed (make venv installs it)")
     from bench.benchmarks.ray_cluster import RayCluster
 
-    c = RayCluster()
-    try:
+    reason = ""
+    for _ in range(2):  # twice: a free port it picked may be taken by the time its node binds it
+        c = RayCluster()
         try:
             c.start_head()
-            worker = c.add_node()
+            c.worker = c.add_node()
             ray.init(address=c.address, log_to_driver=False, logging_level="ERROR")
             c.wait_for_nodes(2)
             ray.shutdown()
+            break
         except (RuntimeError, OSError) as exc:
-            pytest.skip(f"a Ray cluster cannot start on this machine: {str(exc).splitlines()[0]}")
-        c.worker = worker
+            reason = str(exc).splitlines()[0]
+            if ray.is_initialized():
+                ray.shutdown()
+            c.stop()
+    else:
+        pytest.skip(f"a Ray cluster cannot start on this machine: {reason}")
+    try:
         yield c
     finally:
         if ray.is_initialized():

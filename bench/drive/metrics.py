@@ -257,7 +257,7 @@ DEFAULT_GRIP = CarSpec().tyre_friction  # the URDF's tyre friction, when a run r
 class RunOutcome(enum.StrEnum):
     """What a user would call a run (summary.json's `result`; `success` keeps its meaning: clean or success)."""
 
-    CLEAN = "clean"  # at the goal and stopped, never left the road, no collision, no lane departure
+    CLEAN = "clean"  # at the goal and stopped, never left the road or its route, no collision, no lane departure
     SUCCESS = "success"  # the same, but it left its lane (lane departures > 0)
     FAILED = "failed"  # not at the goal and stopped, or it left the road or collided (`reason` says which)
 

@@ -25,7 +25,7 @@ from bench.evaluation.regime_map import DISTANCE_TEXT, braking_needed  # noqa: E
 
 # quantity -> (cell key, title, colour map, rate: 0..1 shown in %)
 QUANTITIES = {
-    "success": ("success_rate", "success rate (reached and stopped, never left the road)", "RdYlGn", True),
+    "success": ("success_rate", "success rate (reached and stopped, never left the road or its route)", "RdYlGn", True),
     "clean": ("clean_rate", "clean rate (success and no lane departure)", "RdYlGn", True),
     "speed_error": ("mse_speed", "mean squared speed error (m/s)\u00b2", "magma_r", False),
     "speed_error_after_launch": ("mse_after_launch", "mean squared speed error after the launch (m/s)\u00b2",

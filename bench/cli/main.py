@@ -257,7 +257,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {stopped}", file=sys.stderr)
         return 2
     logs = ", can.log" if base.ecu is not EcuKind.INPROCESS else ""
-    files = f"config.json, route.json, series.csv, events.json, summary.json, speed.png, path.png{logs}"
+    pictures = {Figures.ALL: ", speed.png, path.png", Figures.NOT_CLEAN: ", speed.png, path.png (runs not clean)",
+                Figures.NONE: ""}[base.figures]
+    files = f"config.json, route.json, series.csv, events.json, summary.json{pictures}{logs}"
     if expert:
         print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}: {files}")
         return 0 if all(succeeded) else 1

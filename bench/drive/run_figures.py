@@ -9,7 +9,6 @@ route.json, the map, series.csv, route_requests.json), the same pictures a run d
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -25,7 +24,7 @@ from bench.output import writing
 
 from .config import Figures
 from .figures import path_overlay, speed_figure
-from .run_folder import PATH_PNG, ROUTE_PNG, SPEED_PNG
+from .run_folder import PATH_PNG, ROUTE_PNG, SPEED_PNG, RunFolder, RunFolderError
 
 INSTRUCTION_RGB = {
     InstructionKind.TURN_LEFT: (30, 90, 220),
@@ -82,42 +81,32 @@ def path_figure(layout: Layout, series: dict[str, np.ndarray], decisions: Sequen
 # ----------------------------------------------------------------------------- drawn later
 
 
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path.parent}: not a run folder (no {path.name})") from None
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{path}: cannot read: {exc}") from None
-
-
 def redraw(folder: Path) -> list[Path]:
     """route.png, speed.png and path.png of a run folder from its files; the paths written."""
     from selector.route_planner import RoutePlanner
 
-    from .metrics import read_time_series
-
-    folder = Path(folder)
-    config = _read_json(folder / "config.json")["run"]
-    planned = _read_json(folder / "route.json")
-    requests = (_read_json(folder / "route_requests.json") if (folder / "route_requests.json").is_file()
-                else {"requests": []})
+    run = RunFolder(folder)  # its one reader: RunFolderError names a file missing or unreadable
+    config = run.read_config().get("run")
+    if not isinstance(config, dict):
+        raise RunFolderError(f"{run / 'config.json'}: no `run` settings (not a config.json of a run)")
+    planned = run.read_route()
+    requests = run.read_route_requests() or {"requests": []}
     try:
         layout = load_layout(config["layout"])
     except Exception as exc:  # noqa: BLE001 - any reason the layout is gone, in one line
         raise ConfigError(f"{folder}: its layout {config['layout']!r} cannot be loaded ({exc})") from None
     start, goal = planned["start"], planned["goal"]
-    route = RoutePlanner.from_file(folder / planned["map"], turn_max_radius=config["turn_max_radius"]).plan(
+    route = RoutePlanner.from_file(run / planned["map"], turn_max_radius=config["turn_max_radius"]).plan(
         (start["x"], start["y"], math.radians(start["yaw_deg"])), (goal["x"], goal["y"]))
-    series = read_time_series(folder / "series.csv")
+    series = run.read_series()
     title = (f"{layout.name}: expert driver" if config["pilot"] == "expert"
              else f"{layout.name}: {config['strategy']} selector")
     written = []
     for name, draw in ((ROUTE_PNG, lambda p: route_figure(layout, route, p)),
                        (SPEED_PNG, lambda p: speed_figure(series, p, title)),
                        (PATH_PNG, lambda p: path_figure(layout, series, requests["requests"], p))):
-        with writing(folder / name):
-            written.append(draw(folder / name))
+        with writing(run / name):
+            written.append(draw(run / name))
     return written
 
 
@@ -137,7 +126,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench figures
     for folder in args.runs:
         try:
             written = redraw(folder)
-        except (ConfigError, OutputError, OpenDriveError, RoutingError) as exc:
+        except (ConfigError, RunFolderError, OutputError, OpenDriveError, RoutingError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         print(f"figures  {', '.join(str(w) for w in written)}")

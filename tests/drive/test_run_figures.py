@@ -50,7 +50,8 @@ def test_a_clean_run_draws_none_when_asked_and_the_figures_command_draws_what_a_
 
 def test_the_figures_command_names_a_folder_that_is_no_run(tmp_path, capsys):
     assert figures_main([str(tmp_path)]) == 2
-    assert capsys.readouterr().err.strip() == f"error: {tmp_path}: not a run folder (no config.json)"
+    assert capsys.readouterr().err.strip() == (
+        f"error: {tmp_path / 'config.json'}: no such file (not a run folder of `python -m bench run`?)")
 
 
 def test_the_figures_setting_is_not_part_of_a_runs_identity():

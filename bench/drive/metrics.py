@@ -216,9 +216,8 @@ class OffRouteWatch:
 
     Without it a car that takes another road is tracked wherever the road meets the route again
     (often its goal), and the selector is given instructions of a road the car is not on: the run
-    then fails for a reason it did not have ("stopped past the goal"). Measured on the paper
-    preset's regime map (1,125 runs): no successful run was off its lane for more than 0.2 s or
-    relocated by more than 0.3 m (`bench/drive/README.md`).
+    then fails for a reason it did not have ("stopped past the goal"). The thresholds lie above
+    what any successful run of the regime map showed (`bench/drive/README.md`).
     """
 
     sustain_s: float = 0.5  # s: off the tracker's tolerance this long
@@ -259,7 +258,7 @@ class RunOutcome(enum.StrEnum):
 
     CLEAN = "clean"  # at the goal and stopped, never left the road or its route, no collision, no lane departure
     SUCCESS = "success"  # the same, but it left its lane (lane departures > 0)
-    FAILED = "failed"  # not at the goal and stopped, or it left the road or collided (`reason` says which)
+    FAILED = "failed"  # not at the goal and stopped, or it left the road or its route or collided (`reason` says which)
 
 
 def run_outcome(success: bool, lane_departures: int) -> RunOutcome:
@@ -336,7 +335,8 @@ def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_leng
     arrived = next((e for e in events if e.kind is EventKind.DESTINATION), None)
     left_road = EventKind.LEFT_ROAD in kinds
     collisions = kinds.count(EventKind.COLLISION)
-    success = arrived is not None and not left_road and collisions == 0 and bench_overrun is None
+    success = (arrived is not None and not left_road and collisions == 0 and bench_overrun is None
+               and EventKind.OFF_ROUTE not in kinds)
     if success:
         reason = "destination reached and stopped"
     elif EventKind.INTERRUPTED in kinds:

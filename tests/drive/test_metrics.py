@@ -149,3 +149,5 @@ def test_left_its_route_is_a_failure_reason():
     s = series(lateral_offset=[0, 0], target_speed=[1, 1], speed=[1, 1], progress=[0.0, 0.4])
     out = summarise(s, [Event(0.02, EventKind.OFF_ROUTE, 1.0, "on another road")], 5.0)
     assert not out.success and out.reason == "left its route"
+    both = summarise(s, [Event(0.0, EventKind.OFF_ROUTE, 1.0), Event(0.02, EventKind.DESTINATION, 5.0)], 5.0)
+    assert not both.success and both.reason == "left its route"

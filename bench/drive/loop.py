@@ -176,11 +176,8 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
                 if cycle % pilot_every == 0:
                     progress = tracker.update(state.x, state.y, state.yaw)
                     if route_service is not None:
-                        was = tracker
                         route, tracker, progress = _serve_routes(route_service, actuation, pilot, detector, state,
-                                                                 route, tracker, progress)
-                        if tracker is not was:
-                            route_watch.reset()
+                                                                 route, tracker, progress, route_watch)
                     if capture is not None:
                         lost = capture.check(state.t)
                         if lost is not None:
@@ -270,8 +267,9 @@ def _timing_events(timing: CycleTimingWatch | None, detector: EventDetector, pro
 
 
 def _serve_routes(service: RouteService, actuation: Actuation, pilot: Pilot, detector: EventDetector, state,
-                  route: Route, tracker: RouteTracker, progress: RouteProgress):
-    """One pilot cycle of route requests: answer them; on an accepted one, switch to its route."""
+                  route: Route, tracker: RouteTracker, progress: RouteProgress, route_watch: OffRouteWatch):
+    """One pilot cycle of route requests: answer them; on an accepted one, switch to its route (a new
+    tracker, and the off-route watch starts afresh on it)."""
     answered = len(service.decisions)
     frames, accepted = service.cycle(state.t, actuation.received(), (state.x, state.y, state.yaw), state.speed,
                                      route, progress)
@@ -284,6 +282,7 @@ def _serve_routes(service: RouteService, actuation: Actuation, pilot: Pilot, det
     if accepted is not None:
         route = accepted.route
         tracker = RouteTracker(route)
+        route_watch.reset()
         progress = tracker.update(state.x, state.y, state.yaw)
         pilot.replace_route(route, state.speed)
     return route, tracker, progress

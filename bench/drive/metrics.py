@@ -236,7 +236,8 @@ class OffRouteWatch:
             left = (f"found {progress.s - self._last_s:+.2f} m along the route from where it was "
                     f"(s {self._last_s:.2f} -> {progress.s:.2f} m): on another road")
         if progress.off_route:
-            self._since = t if self._since is None else self._since
+            if self._since is None:
+                self._since = t
             if left is None and t - self._since >= self.sustain_s - 1e-9:
                 left = f"{abs(progress.lateral_offset):.2f} m off the route's lane centre for {t - self._since:.2f} s"
         else:

@@ -27,6 +27,7 @@ dicts hold the payload signals only, physical values, enums as plain ints (`choi
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import numbers
@@ -153,6 +154,12 @@ class _MessageSpec:
     data_id: int
     payload: tuple[str, ...]  # signal names other than CRC and counter, in DBC order
     specs: dict[str, _SignalSpec]
+    # The per-frame facts of every payload signal, looked up once (the lockstep loop encodes and
+    # decodes several frames per 10 ms cycle): (name, lowest and highest value `encode` takes,
+    # cantools' tolerance included, integer signal), and of every signal in DBC order (name, raw
+    # min, raw max, raw -> physical; None for the E2E signals, which are not in `signals`).
+    encode_checks: tuple[tuple[str, float, float, bool], ...] = ()
+    decode_steps: tuple[tuple[str, int, int, Any], ...] = ()
 
 
 def _bit_range(sig: DbcSignal) -> tuple[int, int]:
@@ -321,6 +328,14 @@ class Codec:
                                 crc_byte=crc.start // 8, data_id=data_id,
                                 payload=tuple(n for n in names if n not in (crc_name, counter_name)),
                                 specs=specs)
+            spec = dataclasses.replace(
+                spec,
+                encode_checks=tuple((n, specs[n].signal.minimum - abs(specs[n].signal.scale) * 1e-6,
+                                     specs[n].signal.maximum + abs(specs[n].signal.scale) * 1e-6, specs[n].integer)
+                                    for n in spec.payload),
+                decode_steps=tuple((n, sig.raw_min, sig.raw_max,
+                                    sig.signal.conversion.raw_to_scaled if n in spec.payload else None)
+                                   for n, sig in specs.items()))
             self._by_name[msg.name] = spec
             self._by_id[msg.frame_id] = spec
 
@@ -470,6 +485,31 @@ class Codec:
     def encode(self, name: str, signals: Mapping[str, Any], counter: int) -> can.Message:
         """One 8-byte standard frame of message `name`: `signals` checked against the DBC's ranges,
         packed by cantools with the E2E counter, then the CRC over the data ID and payload filled in."""
+        spec = self._by_name.get(name) if type(name) is str else None
+        if (spec is not None and type(signals) is dict and type(counter) is int and 0 <= counter < COUNTER_MODULUS
+                and len(signals) == len(spec.payload)):
+            # The common case, checked the same as below but without its error reporting: plain
+            # floats and ints, every payload signal given, each in range (NaN and inf are not).
+            data: dict[str, int | float] = {}
+            for sig_name, lo, hi, integer in spec.encode_checks:
+                value = signals.get(sig_name)
+                kind = type(value)
+                if kind is not float and kind is not int or not lo <= value <= hi:
+                    break
+                if integer:
+                    if value != int(value):
+                        break
+                    data[sig_name] = int(value)
+                else:
+                    data[sig_name] = float(value)
+            else:
+                data[spec.counter_signal] = counter
+                data[spec.crc_signal] = 0
+                return self._pack(spec, data)
+        return self._encode_checked(name, signals, counter)
+
+    def _encode_checked(self, name: str, signals: Mapping[str, Any], counter: int) -> can.Message:
+        """`encode` for any input: every check with the error that names what is wrong."""
         try:
             spec = self._by_name[name]
         except (KeyError, TypeError):
@@ -498,7 +538,11 @@ class Codec:
             data[sig_name] = self._checked_value(name, spec.specs[sig_name], signals[sig_name])
         data[spec.counter_signal] = int(counter)
         data[spec.crc_signal] = 0
-        msg = spec.message
+        return self._pack(spec, data)
+
+    @staticmethod
+    def _pack(spec: _MessageSpec, data: dict[str, int | float]) -> can.Message:
+        name, msg = spec.message.name, spec.message
         try:
             # Packed once, without cantools' own range checks: the checks above are the DBC's ranges
             # with cantools' tolerance, and every range fits its bits (checked when the DBC loads).
@@ -576,18 +620,23 @@ class Codec:
             raw = spec.message.decode(data, decode_choices=False, scaling=False)
         except Exception as e:
             raise FrameRejected(RejectReason.DECODE_ERROR, f"{name}: {e}", frame_id) from e
-        for sig_name, sig_spec in spec.specs.items():
+        signals = {}
+        for sig_name, raw_min, raw_max, to_physical in spec.decode_steps:
             r = raw[sig_name]
-            if not sig_spec.raw_min <= r <= sig_spec.raw_max:
-                sig = sig_spec.signal
-                value = sig.conversion.raw_to_scaled(r, decode_choices=False)
-                unit = f" {sig.unit}" if sig.unit else ""
-                raise FrameRejected(RejectReason.OUT_OF_RANGE,
-                                    f"{name}.{sig_name}: {value:g}{unit} (raw {r}) outside the DBC range "
-                                    f"[{sig.minimum}, {sig.maximum}]{unit}", frame_id)
-        signals = {s: spec.specs[s].signal.conversion.raw_to_scaled(raw[s], decode_choices=False)
-                   for s in spec.payload}
+            if not raw_min <= r <= raw_max:
+                self._out_of_range(spec, sig_name, r, frame_id)
+            if to_physical is not None:
+                signals[sig_name] = to_physical(r, False)
         return Decoded(name=name, signals=signals, counter=int(raw[spec.counter_signal]), crc_ok=crc_ok)
+
+    @staticmethod
+    def _out_of_range(spec: _MessageSpec, sig_name: str, r: int, frame_id: int) -> None:
+        sig = spec.specs[sig_name].signal
+        value = sig.conversion.raw_to_scaled(r, decode_choices=False)
+        unit = f" {sig.unit}" if sig.unit else ""
+        raise FrameRejected(RejectReason.OUT_OF_RANGE,
+                            f"{spec.message.name}.{sig_name}: {value:g}{unit} (raw {r}) outside the DBC range "
+                            f"[{sig.minimum}, {sig.maximum}]{unit}", frame_id)
 
 
 def load_codec(path: str | Path | None = None, *, receives: NodeUse = {}, sends: NodeUse = {}) -> Codec:

@@ -106,15 +106,22 @@ class Frame:
     NAME: ClassVar[str]
     SIGNALS: ClassVar[dict[str, str]]
     KINDS: ClassVar[dict[str, type]]
+    # Derived from the two above once per class (the lockstep loop builds and reads several frames
+    # per cycle): the enum fields with their enum, the float fields with their signal, and every
+    # field as (field, signal, kind).
+    _ENUMS: ClassVar[tuple[tuple[str, type], ...]]
+    _SCALED: ClassVar[tuple[tuple[str, str], ...]]
+    _FIELDS: ClassVar[tuple[tuple[str, str, type], ...]]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         cls.NAME = cls.__name__
 
     def __post_init__(self) -> None:
-        for name, kind in self.KINDS.items():  # enum fields accept any int of the table (a mirror enum too)
-            if issubclass(kind, enum.Enum) and type(getattr(self, name)) is not kind:
-                object.__setattr__(self, name, kind(getattr(self, name)))
+        for name, kind in self._ENUMS:  # enum fields accept any int of the table (a mirror enum too)
+            value = getattr(self, name)
+            if type(value) is not kind:
+                object.__setattr__(self, name, kind(value))
 
     @classmethod
     def signal(cls, field: str) -> str:
@@ -131,15 +138,17 @@ class Frame:
 
     def to_signals(self) -> dict[str, int | float]:
         """The codec's signal dict (`Codec.encode`): enums as plain ints."""
-        return {sig: (int(v) if isinstance(v, enum.Enum) else v)
-                for sig, v in ((sig, getattr(self, f)) for f, sig in self.SIGNALS.items())}
+        signals = {}
+        for f, sig, _ in self._FIELDS:
+            v = getattr(self, f)
+            signals[sig] = int(v) if isinstance(v, enum.Enum) else v
+        return signals
 
     @classmethod
     def from_signals(cls: type[F], signals: Mapping[str, Any]) -> F:
         """From a signal dict as `Decoded.signals` holds it (extra signals are ignored)."""
         values = {}
-        for f, sig in cls.SIGNALS.items():
-            kind = cls.KINDS[f]
+        for f, sig, kind in cls._FIELDS:
             v = signals[sig]
             values[f] = float(v) if kind is float else kind(int(v))
         return cls(**values)
@@ -158,8 +167,13 @@ class Frame:
     def clipped(self: F, codec: Codec) -> F:
         """Every scaled field clamped to its DBC range (`Codec.clip`; NaN stays NaN, so `encode`
         still refuses it): for senders whose source may exceed a range (a spin's yaw rate)."""
-        return dataclasses.replace(self, **{f: codec.clip(sig, getattr(self, f))
-                                            for f, sig in self.SIGNALS.items() if self.KINDS[f] is float})
+        changed = {}
+        for f, sig in self._SCALED:
+            value = getattr(self, f)
+            clipped = codec.clip(sig, value)
+            if clipped is not value:
+                changed[f] = clipped
+        return dataclasses.replace(self, **changed) if changed else self  # frozen: self is as good as a copy
 
     def to_raw(self, codec: Codec) -> dict[str, int]:
         """The raw integers of every signal (`Codec.to_raw`), for `Codec.encode_raw`."""
@@ -243,6 +257,9 @@ for _cls in MESSAGES.values():
     _hints = typing.get_type_hints(_cls)
     _cls.SIGNALS = {f.name: _signal_name(f.name) for f in dataclasses.fields(_cls)}
     _cls.KINDS = {f.name: _hints[f.name] for f in dataclasses.fields(_cls)}
+    _cls._ENUMS = tuple((f, k) for f, k in _cls.KINDS.items() if issubclass(k, enum.Enum))
+    _cls._SCALED = tuple((f, _cls.SIGNALS[f]) for f, k in _cls.KINDS.items() if k is float)
+    _cls._FIELDS = tuple((f, _cls.SIGNALS[f], _cls.KINDS[f]) for f in _cls.SIGNALS)
 del _cls, _hints
 
 

@@ -170,8 +170,13 @@ class Route:
         }
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 def wrap_angle(angle: float | np.ndarray) -> Any:
     """Wrap an angle (or array of angles) to (-pi, pi]."""
+    if isinstance(angle, float):  # a scalar (several per pilot cycle): Python's % is numpy's mod, bit for bit
+        return math.pi - ((math.pi - float(angle)) % _TWO_PI)
     wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
 
@@ -222,15 +227,18 @@ def project_onto_polyline(
     d2 = dx * dx + dy * dy
     if allowed is not None:
         d2 = np.where(allowed, d2, np.inf)
-    i = lo + int(np.argmin(d2))
+    i = lo + int(d2.argmin())
+    # From here on scalars: Python floats (`item`), the same IEEE arithmetic as numpy's scalars, faster.
+    px, py = float(px), float(py)
     best: tuple[float, int, float] | None = None  # (squared distance, segment start, fraction)
     for j in (i - 1, i):
         if j < lo or j + 1 >= hi:
             continue
-        sx, sy = x[j + 1] - x[j], y[j + 1] - y[j]
+        xj, yj = x.item(j), y.item(j)
+        sx, sy = x.item(j + 1) - xj, y.item(j + 1) - yj
         seg2 = sx * sx + sy * sy
-        t = 0.0 if seg2 <= 0.0 else min(max(((px - x[j]) * sx + (py - y[j]) * sy) / seg2, 0.0), 1.0)
-        fx, fy = x[j] + t * sx - px, y[j] + t * sy - py
+        t = 0.0 if seg2 <= 0.0 else min(max(((px - xj) * sx + (py - yj) * sy) / seg2, 0.0), 1.0)
+        fx, fy = xj + t * sx - px, yj + t * sy - py
         cand = (fx * fx + fy * fy, j, t)
         if best is None or cand[0] < best[0]:
             best = cand
@@ -239,10 +247,11 @@ def project_onto_polyline(
     else:
         _, j, t = best
     k = min(j + 1, n - 1)
-    fx = float(x[j] + t * (x[k] - x[j]))
-    fy = float(y[j] + t * (y[k] - y[j]))
-    fs = float(s[j] + t * (s[k] - s[j]))
-    fh = float(heading[j] + t * wrap_angle(heading[k] - heading[j]))
+    xj, yj, sj, hj = x.item(j), y.item(j), s.item(j), heading.item(j)
+    fx = xj + t * (x.item(k) - xj)
+    fy = yj + t * (y.item(k) - yj)
+    fs = sj + t * (s.item(k) - sj)
+    fh = hj + t * wrap_angle(heading.item(k) - hj)
     # Sign from the path direction at the foot: left of the travel direction is positive.
     lateral = -math.sin(fh) * (px - fx) + math.cos(fh) * (py - fy)
     dist = math.hypot(px - fx, py - fy)

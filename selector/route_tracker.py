@@ -89,8 +89,8 @@ class RouteTracker:
         r = self.route
         n = len(r.s)
         for _ in range(64):  # slide at most 64 windows ahead in one update
-            lo = max(int(np.searchsorted(r.s, s_prev - self.window_behind)) - 1, 0)
-            hi = min(int(np.searchsorted(r.s, s_prev + self.window_ahead)) + 1, n)
+            lo = max(int(r.s.searchsorted(s_prev - self.window_behind)) - 1, 0)
+            hi = min(int(r.s.searchsorted(s_prev + self.window_ahead)) + 1, n)
             foot = project_onto_polyline(x, y, r.x, r.y, r.s, r.heading, lo, hi)
             at_window_end = foot.index >= hi - 2 and foot.fraction >= 1.0 and hi < n
             if not at_window_end:
@@ -129,7 +129,7 @@ class RouteTracker:
         r = self.route
         s = foot.s
         instructions = r.instructions
-        i_next = int(np.searchsorted(self._starts, s, side="right"))
+        i_next = int(self._starts.searchsorted(s, side="right"))
         next_instruction = instructions[i_next] if i_next < len(instructions) else None
         inside = np.nonzero((self._starts <= s) & (s <= self._ends))[0]
         current = instructions[int(inside[-1])] if len(inside) else None

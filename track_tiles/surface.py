@@ -6,6 +6,8 @@ camera sees as road, junction corners included (no separate geometry to drift ou
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .layout import Layout
@@ -27,10 +29,28 @@ class RoadSurface:
     def on_road(self, xy: np.ndarray) -> np.ndarray:
         """Boolean per point (N, 2) of world x, y; points outside the layout are off the road."""
         xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        if len(xy) <= 8 and xy.ndim == 2 and xy.shape[1] == 2:
+            return self._on_road_few(xy)
+        return self._on_road_many(xy)
+
+    def _on_road_many(self, xy: np.ndarray) -> np.ndarray:
         u = np.floor(xy[:, 0] * self.px_per_m).astype(int)
         v = np.floor((self.height_m - xy[:, 1]) * self.px_per_m).astype(int)
         h, w = self.mask.shape
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         result = np.zeros(len(xy), dtype=bool)
         result[inside] = self.mask[v[inside], u[inside]]
+        return result
+
+    def _on_road_few(self, xy: np.ndarray) -> np.ndarray:
+        """`on_road` for a handful of points (the four wheels, every pilot cycle), point by point:
+        the same arithmetic on floats, without the cost of a dozen array operations on four."""
+        h, w = self.mask.shape
+        k, top, mask = self.px_per_m, self.height_m, self.mask
+        result = np.zeros(len(xy), dtype=bool)
+        for i, (x, y) in enumerate(xy.tolist()):
+            if not (math.isfinite(x) and math.isfinite(y)):
+                continue  # nowhere: off the road (as the array path's out-of-range index)
+            u, v = math.floor(x * k), math.floor((top - y) * k)
+            result[i] = 0 <= u < w and 0 <= v < h and mask[v, u]
         return result

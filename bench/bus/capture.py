@@ -57,6 +57,7 @@ from .selection import BusConfig, add_bus_arguments, config_from_args, open_bus
 from bench.output import OutputError, WholeLineFile
 
 FORMATS = ("log", "asc", "blf")
+CAPTURE_NICE = 10  # steps below the bench's priority (start_capture)
 READY_PREFIX = "READY "
 DONE_PREFIX = "CAPTURED "
 HOST_LOCAL_LOG_CHANNEL = "vcan0"
@@ -382,8 +383,13 @@ class CaptureWatch:
 
 def start_capture(config: BusConfig, out_dir: str | os.PathLike, formats: Iterable[str] = ("log",), *,
                   name: str = "can", log_channel: str | None = None, ready_timeout: float = 15.0,
-                  lockstep: bool = False) -> CaptureProcess:
+                  lockstep: bool = False, nice: int = CAPTURE_NICE) -> CaptureProcess:
     """Start `python -m bench.bus.capture` on `config`; returns once it listens (no later frame is missed).
+
+    It runs `nice` steps below this process's priority: a passive listener is on nobody's critical
+    path, and on a machine with fewer cores than the run's processes it must not take a core from
+    the bench or the ECU in the middle of a lockstep cycle (its receive buffer holds what it has not
+    written yet; it drains it before it ends). `bench/benchmarks/README.md` has what this measured.
 
     The child ignores SIGINT (a Ctrl-C in the terminal reaches the whole process group; the bench
     decides when capture ends, with `stop()`, so its last frames are still captured), stops on
@@ -397,6 +403,8 @@ def start_capture(config: BusConfig, out_dir: str | os.PathLike, formats: Iterab
         args += ["--log-channel", log_channel]
     if lockstep:
         args += ["--clock", "lockstep"]
+    if nice:
+        args += ["--nice", str(nice)]
     return CaptureProcess(config, paths, args, ready_timeout, lockstep)
 
 
@@ -419,8 +427,15 @@ def main(argv: list[str] | None = None) -> int:
                              "time: its log then replays at the DBC's cycle times)")
     parser.add_argument("--ignore-sigint", action="store_true",
                         help="ignore SIGINT, stop on SIGTERM only (set by start_capture)")
+    parser.add_argument("--nice", type=int, default=0, metavar="N",
+                        help="lower this process's scheduling priority by N, 0..19 (default 0; the bench starts it "
+                             f"with {CAPTURE_NICE}, off the critical path of its lockstep cycle)")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
+    if not 0 <= args.nice <= 19:
+        parser.error(f"--nice must be 0..19, got {args.nice}")
+    if args.nice:
+        os.nice(args.nice)
     formats = ["log"] + [fmt for fmt in ("asc", "blf") if getattr(args, fmt)]
     parent = os.getppid() if args.parent_pid is None else args.parent_pid
     try:

@@ -20,11 +20,16 @@ class ActuatorInput:
     steering_angle: float  # target steering angle, rad, bicycle-model angle (servo target), clipped to +-max_steer
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
+        for name in _ACTUATOR_FIELDS:
+            v = getattr(self, name)
+            if type(v) is float and math.isfinite(v):
+                continue  # the common case, two per plant cycle: a plain finite float, stored as it is
             if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
-                raise ValueError(f"ActuatorInput.{f.name} must be a finite number, got {v!r}")
-            object.__setattr__(self, f.name, float(v))  # numpy scalars in, plain floats stored
+                raise ValueError(f"ActuatorInput.{name} must be a finite number, got {v!r}")
+            object.__setattr__(self, name, float(v))  # numpy scalars in, plain floats stored
+
+
+_ACTUATOR_FIELDS = tuple(f.name for f in fields(ActuatorInput))
 
 
 @dataclass(frozen=True)

@@ -370,21 +370,22 @@ class Plant:
         c, b, car = self._client, self._body, self.car
         pos, quat = p.getBasePositionAndOrientation(b, physicsClientId=c)
         rot = _rotation(quat)
-        com = np.asarray(pos)
-        origin = com - rot @ self._com_offset
-        lin, ang = p.getBaseVelocity(b, physicsClientId=c)
-        lin, ang = np.asarray(lin), np.asarray(ang)
-        v = lin + np.cross(ang, origin - com)
+        ox, oy, oz = (np.asarray(pos) - rot @ self._com_offset).tolist()
+        (l0, l1, l2), (a0, a1, a2) = p.getBaseVelocity(b, physicsClientId=c)
+        # The rear axle's velocity, lin + ang x (origin - com), written out in floats: np.cross on
+        # 3-vectors cost half of this method; the same operations, so the same bits.
+        d0, d1, d2 = ox - pos[0], oy - pos[1], oz - pos[2]
+        v0, v1 = l0 + (a1 * d2 - a2 * d1), l1 + (a2 * d0 - a0 * d2)
         yaw = math.atan2(rot[1, 0], rot[0, 0])
         cy, sy = math.cos(yaw), math.sin(yaw)
         steer = p.getJointStates(b, self._steer_j, physicsClientId=c)
         rear = p.getJointStates(b, self._rear_j, physicsClientId=c)
         return PlantState(
             t=self._steps / self.config.physics_hz,
-            x=float(origin[0]), y=float(origin[1]), yaw=yaw,
-            speed=float(v[0] * cy + v[1] * sy),
-            lateral_speed=float(-v[0] * sy + v[1] * cy),
-            yaw_rate=float(ang[2]),
+            x=ox, y=oy, yaw=yaw,
+            speed=v0 * cy + v1 * sy,
+            lateral_speed=-v0 * sy + v1 * cy,
+            yaw_rate=float(a2),
             steering_angle=car.bicycle_angle(steer[0][0], steer[1][0]),
             wheel_speed=float((rear[0][1] + rear[1][1]) / 2 * car.wheel_radius),
         )

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import can
+import numpy as np
 import cantools
 import pytest
 from hypothesis import given, settings
@@ -314,6 +315,42 @@ def test_encode_packs_as_cantools_strict_encode_does(name):
         payload = spec_message.encode(data, strict=True)
         data[f"{name}_CRC"] = e2e_crc(codec.data_id(name), payload)
         assert codec.encode(name, signals, counter).data == spec_message.encode(data, strict=True)
+
+    check()
+
+
+def _outcome(fn, *args):
+    try:
+        return ("frame", bytes(fn(*args).data))
+    except EncodeError as exc:
+        return ("error", str(exc), exc.signal)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_encode_fast_path_is_the_checked_path(name):
+    """`encode` takes plain, complete, in-range input without its error reporting and hands
+    anything else to `_encode_checked`: for any input both give the same frame or the same error
+    (NaN, inf, out of range, bools, numpy numbers, a missing, extra or E2E signal, a bad counter)."""
+    codec = CODEC
+    payload = codec.signal_names(name)
+
+    def value(signal):
+        lo, hi = codec.limits(signal)
+        return st.one_of(st.floats(lo, hi), st.integers(int(math.floor(lo)) - 2, int(math.ceil(hi)) + 2),
+                         st.floats(allow_nan=True, allow_infinity=True), st.booleans(),
+                         st.floats(lo, hi).map(np.float64), st.sampled_from([lo, hi, "1", None]))
+
+    @settings(max_examples=300, deadline=None)
+    @given(signals=st.fixed_dictionaries({s: value(s) for s in payload}),
+           drop=st.one_of(st.none(), st.sampled_from(payload)),
+           extra=st.one_of(st.none(), st.sampled_from(["Nope", f"{name}_CRC", f"{name}_Counter"])),
+           counter=st.one_of(st.integers(-1, 16), st.booleans(), st.just(3.0)))
+    def check(signals, drop, extra, counter):
+        if drop is not None:
+            signals.pop(drop)
+        if extra is not None:
+            signals[extra] = 0
+        assert _outcome(codec.encode, name, signals, counter) == _outcome(codec._encode_checked, name, signals, counter)
 
     check()
 

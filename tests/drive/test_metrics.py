@@ -113,6 +113,24 @@ def test_road_surface():
     assert not surface.on_road(np.array([[2.5, 1.5], [1.5, 0.5 + 0.3], [-1.0, 0.5], [2.05, 1.05]])).any()
 
 
+def test_road_surface_few_points_path_is_the_array_path():
+    """Up to 8 points (the wheels, every cycle) are looked up one by one: the same answer as the
+    array path, at pixel edges, outside the layout and for NaN / inf points too."""
+    layout = load_layout("paper")
+    surface = RoadSurface(layout, px_per_m=100)
+    rng = np.random.default_rng(7)
+    w, h = layout.cols * DEFAULT_SPEC.tile_size, layout.rows * DEFAULT_SPEC.tile_size
+    points = np.column_stack([rng.uniform(-0.5, w + 0.5, 4000), rng.uniform(-0.5, h + 0.5, 4000)])
+    points[:400] = np.round(points[:400] * 100) / 100  # on pixel edges
+    points[400:410] = [[np.nan, 1.0], [1.0, np.inf], [-np.inf, 0.0], [0.0, 0.0], [w, h], [1e300, 1.0],
+                       [0.0, h], [w, 0.0], [-1e-12, 0.5], [0.5, -1e-12]]
+    with np.errstate(invalid="ignore"):
+        expected = surface._on_road_many(points)
+    got = np.concatenate([surface.on_road(points[i:i + 4]) for i in range(0, len(points), 4)])
+    assert expected.any() and not expected.all()
+    assert (got == expected).all()
+
+
 def _at(s: float, off: bool = False, reacquired: bool = False, lateral: float = 0.0):
     """The parts of a RouteProgress the off-route watch reads."""
     return SimpleNamespace(s=s, off_route=off, reacquired=reacquired, lateral_offset=lateral)

@@ -136,6 +136,8 @@ class TimeSeriesWriter:
 
 
 def _cell(v) -> str:
+    if type(v) is float and v - v == 0.0:  # most cells: a finite plain float
+        return repr(v)
     if isinstance(v, enum.Enum):
         return v.name
     if isinstance(v, float):

@@ -174,9 +174,9 @@ class TinyRendererCamera:
 class HomographyCamera:
     """Flat-ground renderer: ray / plane intersection and a nearest-neighbour texture lookup.
 
-    Per frame the rays' texels are gathered in one lookup (texture and surround packed one texel
-    per 32-bit word) and coloured through a per-channel table of TinyRenderer's lighting, made
-    once per lighting and tint: the same pixels as lighting each texel per frame (tested against
+    Per frame each ray's colour is one lookup in the lit texels (texture, surround and sky, one
+    32-bit word each), coloured once per lighting and tint through a per-channel table of
+    TinyRenderer's lighting: the same pixels as lighting each texel per frame (tested against
     `bench.benchmarks.lockstep.todays_path`), for less work per frame.
 
     `texture` is the layout's ground texture (north up) covering world x in [0, size_x], y in
@@ -218,9 +218,12 @@ class HomographyCamera:
         texels[-1, :3] = self.surround
         self._texels = texels.view(np.uint32).reshape(-1)
         self._surround_index = self._texels.shape[0] - 1
+        self._sky_index = self._texels.shape[0]  # one past the texels: the sky, which is not lit
         self._sky = np.array([*SKY_RGB, 0], np.uint8).view(np.uint32)[0]
         self._colour_key: tuple | None = None
         self._colour_table: np.ndarray | None = None
+        self._lit_key: tuple | None = None
+        self._lit: np.ndarray | None = None
 
     def colour_table(self, lighting: Lighting, tint: tuple[float, float, float]) -> np.ndarray:
         """(3, 256) uint8: entry [c, v] is what `_tiny_colour` makes of the value v in channel c under
@@ -233,6 +236,22 @@ class HomographyCamera:
                 _tiny_colour(values, lighting, np.asarray(tint, np.float32)).T)
             self._colour_key = key
         return self._colour_table
+
+    def lit_texels(self, lighting: Lighting, tint: tuple[float, float, float]) -> np.ndarray:
+        """Every texel (texture, then surround) as `colour_table` colours it, then the sky, each
+        one 32-bit word: a frame is one lookup per pixel in it. Made once per lighting and tint
+        (per episode: a few milliseconds for a layout's texture)."""
+        key = (lighting, tuple(float(c) for c in tint))
+        if key != self._lit_key:
+            table = self.colour_table(lighting, tint)
+            texels = self._texels.view(np.uint8).reshape(-1, 4)
+            lit = np.zeros((texels.shape[0] + 1, 4), np.uint8)
+            for c in range(3):
+                table[c].take(texels[:, c], out=lit[:-1, c])
+            lit[-1, :3] = SKY_RGB
+            self._lit = lit.view(np.uint32).reshape(-1)
+            self._lit_key = key
+        return self._lit
 
     def render(self, eye: np.ndarray, rotation: np.ndarray, lighting: Lighting,
                tint: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np.ndarray:
@@ -250,15 +269,13 @@ class HomographyCamera:
         u = px / self.size_x
         v = py / self.size_y
         inside = hit & (u >= 0) & (u < 1) & (v >= 0) & (v < 1)
-        tu = np.clip((np.where(inside, u, 0) * tex_w).astype(np.int64), 0, tex_w - 1)
-        tv = np.clip(((1.0 - np.where(inside, v, 0)) * tex_h).astype(np.int64), 0, tex_h - 1)
-        texel = self._texels.take(np.where(inside, tv * tex_w + tu, self._surround_index)).view(np.uint8)
-        texel = texel.reshape(-1, 4)
-        table = self.colour_table(lighting, tint)
-        lit = np.zeros_like(texel)
-        for c in range(3):
-            table[c].take(texel[:, c], out=lit[:, c], mode="clip")  # indices are bytes: never clipped
-        out = np.where(hit, lit.view(np.uint32).reshape(-1), self._sky).view(np.uint8).reshape(-1, 4)[:, :3]
+        tu = (np.where(inside, u, 0) * tex_w).astype(np.int64)
+        tv = ((1.0 - np.where(inside, v, 0)) * tex_h).astype(np.int64)
+        np.clip(tu, 0, tex_w - 1, out=tu)
+        np.clip(tv, 0, tex_h - 1, out=tv)
+        index = np.where(inside, tv * tex_w + tu, self._surround_index)
+        index[~hit] = self._sky_index
+        out = self.lit_texels(lighting, tint).take(index).view(np.uint8).reshape(-1, 4)[:, :3]
         if self.supersample > 1:
             out = out.reshape(h, w, -1, 3).astype(np.float32).mean(axis=2).round().astype(np.uint8)
         return np.ascontiguousarray(out.reshape(h, w, 3))

@@ -168,7 +168,7 @@ def test_the_check_runs_when_the_module_is_imported(tmp_path):
                           timeout=60)
     assert proc.returncode != 0
     last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("can_dbc.codec.DbcError: ") and f"{dbc_path}:{_line_of(DBC_TEXT, 'BO_ 256')}:" in last
+    assert last.startswith("can_dbc.codec_types.DbcError: ") and f"{dbc_path}:{_line_of(DBC_TEXT, 'BO_ 256')}:" in last
     assert "TargetVelocity" in last
 
 

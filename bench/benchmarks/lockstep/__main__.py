@@ -1,18 +1,21 @@
-"""The network pilot's lockstep loop, today's path against the one before (`todays_path`), side by side.
+"""The network pilot's lockstep loop, the path before issue 14's part 4 against today's, side by side.
 
     python -m bench.benchmarks.lockstep [--repeats 3] [--campaign-runs 4] [--strategy basic]
 
 1. The pieces: a 160x120 homography frame, the E2E CRC, `Codec.encode` of a VehicleState, the
-   event detector's cycle, each before and now, interleaved.
-2. The network pilot (`--strategy`) on the paper route in lockstep, over the host-local bus (the
-   emulator process runs the same path as the bench: `emulator_before`) and in process: the drive
-   loop's real-time factor before and now, interleaved per repeat, and whether the two paths'
-   series.csv are the same (they must be: the same images, the same frames).
+   event detector's cycle, each before (`todays_path`, the functions as they were) and now,
+   interleaved.
+2. The network pilot (`--strategy`) on the paper route in lockstep, over the host-local bus and
+   in process: the drive loop's real-time factor before and now, interleaved per repeat, and
+   whether the two paths' series.csv are the same (they must be: the same images, the same
+   frames). "Before" is the bench at `trees.BEFORE_REV`, from git, with today's weights
+   (`trees.before_tree`): its own plant, codec, emulator and capture processes.
 3. The campaign's runs per minute: `--campaign-runs` runs of the evaluation campaign
-   (`bench.evaluation.campaign.run_task`, seeded routes on the paper layout, over the bus, one
-   worker) before (every run drew its figures), now with every run's figures, and now as a
-   campaign runs by default (figures only for the runs that were not clean).
+   (`run_task`, seeded routes on the paper layout, over the bus, one after the other) before
+   (every run drew its figures), now with every run's figures, and now as a campaign runs by
+   default (figures only for the runs that were not clean).
 The machine is shared: the ratios measured side by side are the figures; the load is printed.
+Sections 2 and 3 need the repository's git history (a shallow clone skips them, saying so).
 """
 
 from __future__ import annotations
@@ -24,36 +27,14 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable
 
 from bench.arguments import OneLineErrorParser
 
 from .todays_path import todays_path
+from .trees import REPO, TreeError, TreeWorker, before_tree
 
 PATHS = ("before", "now")
-
-
-@contextlib.contextmanager
-def path(name: str) -> Iterator[None]:
-    """The block runs the path `name`: "before" patches this process and the emulator it starts."""
-    if name == "now":
-        yield
-        return
-    import bench.drive.run as run_mod
-
-    original = run_mod.ChildProcess
-
-    def child(label, module, args, ready_prefix, *rest, **kw):
-        if module == "bench.ecu.emulator":
-            module = "bench.benchmarks.lockstep.emulator_before"
-        return original(label, module, args, ready_prefix, *rest, **kw)
-
-    run_mod.ChildProcess = child
-    try:
-        with todays_path():
-            yield
-    finally:
-        run_mod.ChildProcess = original
 
 
 def _per_call(fn: Callable[[], object], n: int) -> float:
@@ -97,7 +78,7 @@ def pieces(repeats: int) -> None:
         }
         for r in range(repeats):
             for name in (PATHS if r % 2 == 0 else PATHS[::-1]):
-                with path(name):
+                with (todays_path() if name == "before" else contextlib.nullcontext()):
                     for label, (fn, n, scale, _) in cases.items():
                         fn()
                         figures.setdefault(label, {p: [] for p in PATHS})[name].append(_per_call(fn, n) * scale)
@@ -113,41 +94,20 @@ def _series(path_: Path) -> list[dict]:
         return [{k: v for k, v in row.items() if k != "compute_ms"} for row in csv.DictReader(f)]
 
 
-def network_rtf(repeats: int, strategy: str) -> None:
-    import bench.drive.run as run_mod
-    from bench.drive.config import RunConfig
-
-    walls: list[float] = []
-    original = run_mod.drive
-
-    def timed_drive(*args, **kwargs):
-        t0 = time.perf_counter()
-        try:
-            return original(*args, **kwargs)
-        finally:
-            walls.append(time.perf_counter() - t0)
-
+def network_rtf(workers: dict[str, TreeWorker], tmp: Path, repeats: int, strategy: str) -> None:
     ecus = ("emulator", "inprocess")
-    rtf = {(p, e): [] for p in PATHS for e in ecus}
+    rtf: dict[tuple[str, str], list[float]] = {(p, e): [] for p in PATHS for e in ecus}
     series: dict[tuple[str, str], list[dict]] = {}
     sim_s = 0.0
-    with tempfile.TemporaryDirectory(prefix="lockstep_") as tmp:
-        prepared = run_mod.prepare(RunConfig(layout="paper", out=str(Path(tmp) / "prepare")))
-        run_mod.drive = timed_drive
-        try:
-            for r in range(repeats):
-                for name in (PATHS if r % 2 == 0 else PATHS[::-1]):
-                    for ecu in (ecus if r % 2 == 0 else ecus[::-1]):
-                        out = Path(tmp) / f"{name}-{ecu}-{r}"
-                        out.mkdir()
-                        cfg = RunConfig(layout="paper", ecu=ecu, pilot="nets", strategy=strategy, out=str(out))
-                        with path(name):
-                            done = run_mod.drive_configured(cfg, prepared, log=lambda *a, **k: None)
-                        sim_s = done.result.summary.duration
-                        rtf[name, ecu].append(sim_s / walls[-1])
-                        series[name, ecu] = _series(done.result.series_path)
-        finally:
-            run_mod.drive = original
+    for r in range(repeats):
+        for name in (PATHS if r % 2 == 0 else PATHS[::-1]):
+            for ecu in (ecus if r % 2 == 0 else ecus[::-1]):
+                out = tmp / f"{name}-{ecu}-{r}"
+                out.mkdir()
+                done = workers[name].drive(ecu, strategy, out)
+                sim_s = done["sim_s"]
+                rtf[name, ecu].append(sim_s / done["wall_s"])
+                series[name, ecu] = _series(Path(done["series"]))
     print(f"== 2. network pilot ({strategy}) on the paper route, lockstep, {sim_s:.2f} s simulated: drive loop "
           f"real-time factor, median of {repeats}, interleaved")
     print(f"  {'ECU':<36} {'before':>8} {'now':>8} {'speed-up':>9}  series.csv before = now")
@@ -157,32 +117,42 @@ def network_rtf(repeats: int, strategy: str) -> None:
         print(f"  {label:<36} {b:>7.1f}x {n:>7.1f}x {n / b:>8.2f}x  {same} ({len(series['now', ecu])} rows)")
 
 
-def campaign(runs: int) -> None:
-    from bench.evaluation.campaign import default_arms, plan_tasks, run_task
-
+def campaign(workers: dict[str, TreeWorker], tmp: Path, runs: int, strategy: str) -> None:
     # before: every run drew its figures; now: the campaign's default draws them only for runs not clean
-    variants = (("before", "all"), ("now", "all"), ("now", "not-clean"))
+    variants = (("before", None), ("now", "all"), ("now", "not-clean"))
     walls = {v: 0.0 for v in variants}
     done = {v: 0 for v in variants}
     ok = {v: 0 for v in variants}
-    with tempfile.TemporaryDirectory(prefix="lockstep_campaign_") as tmp:
-        arms = [a for a in default_arms() if a.name == "basic"]
-        for i, (name, figures) in enumerate(variants + variants[::-1]):
-            tasks = plan_tasks(Path(tmp) / f"{name}-{figures}-{i}", ["paper"], max(1, runs // 2), arms,
-                               {"figures": figures}, seed=14)
-            with path(name):
-                t0 = time.perf_counter()
-                rows = [run_task(t) for t in tasks]
-                walls[name, figures] += time.perf_counter() - t0
-            done[name, figures] += len(rows)
-            ok[name, figures] += sum(1 for r in rows if not r.get("error"))
-    print(f"== 3. the campaign's runs per minute (run_task, seeded routes on paper, basic, over the bus, one worker; "
-          f"{done['now', 'all']} runs per variant, interleaved)")
+    for i, (name, figures) in enumerate(variants + variants[::-1]):
+        answer = workers[name].campaign(max(1, runs // 2), strategy, tmp / f"campaign-{name}-{figures}-{i}", figures)
+        walls[name, figures] += answer["wall_s"]
+        done[name, figures] += answer["runs"]
+        ok[name, figures] += answer["ok"]
+    print(f"== 3. the campaign's runs per minute (run_task, seeded routes on paper, {strategy}, over the bus, one "
+          f"after the other; {done['now', 'all']} runs per variant, interleaved)")
     per_min = {v: done[v] / walls[v] * 60 for v in variants}
-    before = per_min["before", "all"]
+    before = per_min["before", None]
     for v in variants:
-        print(f"  {v[0]:<6} figures {v[1]:<9} {per_min[v]:5.1f} runs/min: {per_min[v] / before:.2f}x of before "
+        figures = v[1] or "all"
+        print(f"  {v[0]:<6} figures {figures:<9} {per_min[v]:5.1f} runs/min: {per_min[v] / before:.2f}x of before "
               f"({ok[v]}/{done[v]} without error)")
+
+
+def runs_side_by_side(repeats: int, campaign_runs: int, strategy: str) -> None:
+    """Sections 2 and 3, each path in a worker process of its own tree."""
+    try:
+        with before_tree() as tree, tempfile.TemporaryDirectory(prefix="lockstep_") as tmp_name:
+            tmp = Path(tmp_name)
+            workers = {"before": TreeWorker(tree, tmp), "now": TreeWorker(REPO, tmp)}
+            try:
+                network_rtf(workers, tmp, repeats, strategy)
+                if campaign_runs:
+                    campaign(workers, tmp, campaign_runs, strategy)
+            finally:
+                for worker in workers.values():
+                    worker.close()
+    except TreeError as exc:
+        print(f"== 2. and 3. skipped: {exc}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -195,9 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--repeats must be >= 1 and --campaign-runs >= 0")
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} cores")
     pieces(args.repeats)
-    network_rtf(args.repeats, args.strategy)
-    if args.campaign_runs:
-        campaign(args.campaign_runs)
+    runs_side_by_side(args.repeats, args.campaign_runs, args.strategy)
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} at the end")
     return 0
 

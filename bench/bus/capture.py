@@ -227,12 +227,12 @@ class CaptureProcess(ChildProcess):
     error = CaptureError
 
     def __init__(self, config: BusConfig, paths: dict[str, Path], args: list[str], ready_timeout: float,
-                 lockstep: bool = False) -> None:
+                 lockstep: bool = False, wait: bool = True) -> None:
         self.config = config
         self.paths = paths
         self.lockstep = lockstep  # its log is in bus time
         self.result: CaptureResult | None = None
-        super().__init__("capture process", "bench.bus.capture", args, READY_PREFIX, ready_timeout)
+        super().__init__("capture process", "bench.bus.capture", args, READY_PREFIX, ready_timeout, wait=wait)
 
     @property
     def log_path(self) -> Path:
@@ -383,8 +383,9 @@ class CaptureWatch:
 
 def start_capture(config: BusConfig, out_dir: str | os.PathLike, formats: Iterable[str] = ("log",), *,
                   name: str = "can", log_channel: str | None = None, ready_timeout: float = 15.0,
-                  lockstep: bool = False, nice: int = CAPTURE_NICE) -> CaptureProcess:
-    """Start `python -m bench.bus.capture` on `config`; returns once it listens (no later frame is missed).
+                  lockstep: bool = False, nice: int = CAPTURE_NICE, wait: bool = True) -> CaptureProcess:
+    """Start `python -m bench.bus.capture` on `config`; returns once it listens (no later frame is
+    missed), or at once with `wait=False` (then `wait_ready()` before the first frame is sent).
 
     It runs `nice` steps below this process's priority: a passive listener is on nobody's critical
     path, and on a machine with fewer cores than the run's processes it must not take a core from
@@ -405,7 +406,7 @@ def start_capture(config: BusConfig, out_dir: str | os.PathLike, formats: Iterab
         args += ["--clock", "lockstep"]
     if nice:
         args += ["--nice", str(nice)]
-    return CaptureProcess(config, paths, args, ready_timeout, lockstep)
+    return CaptureProcess(config, paths, args, ready_timeout, lockstep, wait)
 
 
 def main(argv: list[str] | None = None) -> int:

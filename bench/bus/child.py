@@ -48,7 +48,11 @@ class ChildProcess:
 
     error: type[ChildError] = ChildError
 
-    def __init__(self, name: str, module: str, args: list[str], ready_prefix: str, ready_timeout: float = 15.0):
+    def __init__(self, name: str, module: str, args: list[str], ready_prefix: str, ready_timeout: float = 15.0,
+                 *, wait: bool = True):
+        """Started, and (`wait`) returned once it printed its ready line; with `wait=False` the
+        caller calls `wait_ready()` (to start several children at once: each takes a few hundred
+        milliseconds to import and open its bus)."""
         self.name = name
         self.ready_prefix = ready_prefix
         self.ready_line = ""
@@ -62,8 +66,16 @@ class ChildProcess:
                          threading.Thread(target=self._read, args=(self.popen.stderr, False), daemon=True)]
         for reader in self._readers:
             reader.start()
+        self._ready_timeout = ready_timeout
+        if wait:
+            self.wait_ready()
+
+    def wait_ready(self) -> None:
+        """Until its ready line (the `error` if it ends or times out first: then it is killed)."""
+        if self.ready_line:
+            return
         try:
-            self._wait_ready(ready_timeout)
+            self._wait_ready(self._ready_timeout)
         except BaseException:
             self.kill()
             raise

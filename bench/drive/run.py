@@ -250,8 +250,11 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                 bus_config = run_bus_config(config)
                 bus_desc = bus_config.describe()
                 log(f"bus      {bus_desc}")
+                # In lockstep the emulator sends nothing before the bench's first VehicleState, so it
+                # and the capture start at once; a real-time emulator talks at once: the capture first.
+                together = config.clock is Clock.LOCKSTEP and config.ecu is EcuKind.EMULATOR
                 capture = start_capture(bus_config, folder.path, config.capture_formats.split(","),
-                                        lockstep=config.clock is Clock.LOCKSTEP)
+                                        lockstep=config.clock is Clock.LOCKSTEP, wait=not together)
                 stack.callback(capture.end)  # last: it logs every frame to the end; a lost capture is a result
                 watch = CaptureWatch(capture)
                 if config.ecu is EcuKind.EXTERNAL:
@@ -263,7 +266,9 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                     emulator = stack.enter_context(ChildProcess(
                         "actuator emulator", "bench.ecu.emulator",
                         [*bus_config.to_cli_args(), "--ignore-sigint", "--clock", config.clock.value,
-                         *limit_cli_args(limits)], EMULATOR_READY))
+                         *limit_cli_args(limits)], EMULATOR_READY, wait=not together))
+                    capture.wait_ready()
+                    emulator.wait_ready()
                     log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
                         f"{capture.log_path.name}")
                     emulator_pids.append(emulator.pid)

@@ -174,10 +174,10 @@ class TinyRendererCamera:
 class HomographyCamera:
     """Flat-ground renderer: ray / plane intersection and a nearest-neighbour texture lookup.
 
-    Per frame each ray's colour is one lookup in the lit texels (texture, surround and sky, one
-    32-bit word each), coloured once per lighting and tint through a per-channel table of
-    TinyRenderer's lighting: the same pixels as lighting each texel per frame (tested against
-    `bench.benchmarks.lockstep.todays_path`), for less work per frame.
+    Per frame the rays' texels are gathered in one lookup (texture and surround packed one texel
+    per 32-bit word) and lit by three lookups of their bytes in per-channel tables of
+    TinyRenderer's lighting (made once per lighting and tint): the same pixels as lighting each
+    texel per frame (tested against `bench.benchmarks.lockstep.todays_path`), for less work.
 
     `texture` is the layout's ground texture (north up) covering world x in [0, size_x], y in
     [0, size_y]; around it the ground is `surround_rgb` (grass) for `surround_m`, beyond it (or
@@ -218,12 +218,11 @@ class HomographyCamera:
         texels[-1, :3] = self.surround
         self._texels = texels.view(np.uint32).reshape(-1)
         self._surround_index = self._texels.shape[0] - 1
-        self._sky_index = self._texels.shape[0]  # one past the texels: the sky, which is not lit
         self._sky = np.array([*SKY_RGB, 0], np.uint8).view(np.uint32)[0]
         self._colour_key: tuple | None = None
         self._colour_table: np.ndarray | None = None
-        self._lit_key: tuple | None = None
-        self._lit: np.ndarray | None = None
+        self._words_key: tuple | None = None
+        self._words: tuple[np.ndarray, ...] = ()
 
     def colour_table(self, lighting: Lighting, tint: tuple[float, float, float]) -> np.ndarray:
         """(3, 256) uint8: entry [c, v] is what `_tiny_colour` makes of the value v in channel c under
@@ -237,21 +236,15 @@ class HomographyCamera:
             self._colour_key = key
         return self._colour_table
 
-    def lit_texels(self, lighting: Lighting, tint: tuple[float, float, float]) -> np.ndarray:
-        """Every texel (texture, then surround) as `colour_table` colours it, then the sky, each
-        one 32-bit word: a frame is one lookup per pixel in it. Made once per lighting and tint
-        (per episode: a few milliseconds for a layout's texture)."""
+    def _channel_words(self, lighting: Lighting, tint: tuple[float, float, float]) -> tuple[np.ndarray, ...]:
+        """`colour_table` as three (256,) uint32 tables, channel c's colour in byte c: a texel word
+        is lit by three lookups of its bytes, OR-ed (made once per lighting and tint)."""
         key = (lighting, tuple(float(c) for c in tint))
-        if key != self._lit_key:
+        if key != self._words_key:
             table = self.colour_table(lighting, tint)
-            texels = self._texels.view(np.uint8).reshape(-1, 4)
-            lit = np.zeros((texels.shape[0] + 1, 4), np.uint8)
-            for c in range(3):
-                table[c].take(texels[:, c], out=lit[:-1, c])
-            lit[-1, :3] = SKY_RGB
-            self._lit = lit.view(np.uint32).reshape(-1)
-            self._lit_key = key
-        return self._lit
+            self._words = tuple(table[c].astype(np.uint32) << np.uint32(8 * c) for c in range(3))
+            self._words_key = key
+        return self._words
 
     def render(self, eye: np.ndarray, rotation: np.ndarray, lighting: Lighting,
                tint: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np.ndarray:
@@ -273,9 +266,13 @@ class HomographyCamera:
         tv = ((1.0 - np.where(inside, v, 0)) * tex_h).astype(np.int64)
         np.clip(tu, 0, tex_w - 1, out=tu)
         np.clip(tv, 0, tex_h - 1, out=tv)
-        index = np.where(inside, tv * tex_w + tu, self._surround_index)
-        index[~hit] = self._sky_index
-        out = self.lit_texels(lighting, tint).take(index).view(np.uint8).reshape(-1, 4)[:, :3]
+        texel = self._texels.take(np.where(inside, tv * tex_w + tu, self._surround_index))
+        red, green, blue = self._channel_words(lighting, tint)
+        lit = red.take(texel & 0xFF)
+        lit |= green.take((texel >> 8) & 0xFF)
+        lit |= blue.take((texel >> 16) & 0xFF)
+        lit[~hit] = self._sky
+        out = lit.view(np.uint8).reshape(-1, 4)[:, :3]
         if self.supersample > 1:
             out = out.reshape(h, w, -1, 3).astype(np.float32).mean(axis=2).round().astype(np.uint8)
         return np.ascontiguousarray(out.reshape(h, w, 3))

@@ -310,6 +310,26 @@ def test_start_capture_reports_a_bus_that_does_not_open(tmp_path):
     assert time.monotonic() - started < 10
 
 
+def test_a_capture_started_without_waiting_is_ready_when_asked_and_runs_below_the_bench(tmp_path):
+    """`wait=False` returns at once (a lockstep run starts the emulator meanwhile); `wait_ready`
+    then returns once it listens, and the capture runs CAPTURE_NICE steps below this process; a
+    capture whose bus does not open raises at `wait_ready`, not before."""
+    from bench.bus.capture import CAPTURE_NICE
+
+    capture = start_capture(udp_config(), tmp_path / "a", wait=False)
+    try:
+        assert not capture.ready_line
+        capture.wait_ready()
+        assert capture.ready_line.startswith("READY")
+        assert os.getpriority(os.PRIO_PROCESS, capture.pid) == os.getpriority(os.PRIO_PROCESS, 0) + CAPTURE_NICE
+    finally:
+        capture.end()
+    broken = start_capture(BusConfig("socketcan", "vcan-no-such"), tmp_path / "b", wait=False)
+    with pytest.raises(CaptureError, match="before it was ready.*vcan-no-such"):
+        broken.wait_ready()
+    assert not broken.running()
+
+
 # ------------------------------------------------------------------------------------------
 # Replay (a)
 

@@ -424,7 +424,9 @@ class Plant:
     def camera_due(self) -> bool:
         """Whether a camera frame is due at this control step (frames at camera.rate_hz from t = 0)."""
         n, per = self._ctrl, self._camera_period
-        return n == 0 or math.floor(n / per) != math.floor((n - 1) / per)
+        # floor(n / per) in integers (per is a Fraction: its arithmetic cost more than the test)
+        p, q = per.numerator, per.denominator
+        return n == 0 or (n * q) // p != ((n - 1) * q) // p
 
     def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(eye (3,), rotation (3, 3)) of the camera, world; rotation's columns are the camera's

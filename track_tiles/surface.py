@@ -8,16 +8,20 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from .layout import Layout
-from .render import render_layout
+from .render import ground_texture
 from .spec import DEFAULT_SPEC, TrackSpec
 
 
 class RoadSurface:
     def __init__(self, layout: Layout, px_per_m: float = 100.0, spec: TrackSpec = DEFAULT_SPEC):
-        image = render_layout(layout, px_per_m, spec).astype(np.int16)
+        # The drawing from the texture cache (rendered once per layout, resolution and spec; PNG is
+        # lossless, so the same pixels as rendering it here, without the 0.1 s per run).
+        bgr = cv2.imread(str(ground_texture(layout, px_per_m, spec)), cv2.IMREAD_COLOR)
+        image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.int16)
         grass = np.array(spec.grass_rgb, np.int16)
         # Anti-aliased edge pixels count as road once they are more than half asphalt or paint.
         distance_from_grass = np.abs(image - grass).sum(axis=2)

@@ -62,6 +62,7 @@ READY_PREFIX = "READY "
 DONE_PREFIX = "CAPTURED "
 HOST_LOCAL_LOG_CHANNEL = "vcan0"
 PARENT_POLL_S = 0.25
+POLL_S = 0.02  # s: the longest a stop signal waits for the loop to see it
 DRAIN_QUIET_S = 0.05  # after a stop: keep reading until the bus has been quiet this long...
 DRAIN_MAX_S = 1.0  # ...but no longer than this
 _IFACE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]{0,14}$")
@@ -178,7 +179,7 @@ def run_capture(config: BusConfig, out_dir: Path, formats: Iterable[str] = ("log
         why = "stopped"
         try:
             while stop.signal is None:
-                msg = bus.recv(timeout=0.1)
+                msg = bus.recv(timeout=POLL_S)
                 if msg is not None:
                     take(msg)
                 now = time.monotonic()

@@ -119,6 +119,11 @@ class ChildProcess:
                 self.ready_line = line
                 return
 
+    def terminate(self) -> None:
+        """SIGTERM without waiting (to stop several children at once; `stop()` then waits)."""
+        if self.running():
+            self.popen.send_signal(signal.SIGTERM)
+
     def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, wait for the clean exit (SIGKILL after `timeout`); the exit code."""
         if self.running():

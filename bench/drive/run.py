@@ -269,6 +269,8 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                          *limit_cli_args(limits)], EMULATOR_READY, wait=not together))
                     capture.wait_ready()
                     emulator.wait_ready()
+                    if together:  # and stop at once: the lockstep emulator sends nothing once the bench stops
+                        stack.callback(capture.terminate)
                     log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
                         f"{capture.log_path.name}")
                     emulator_pids.append(emulator.pid)

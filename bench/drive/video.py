@@ -24,6 +24,7 @@ class RunVideo:
     def __init__(self, path: str | Path, plant, fps: float):
         self.path = Path(path)
         self.plant = plant
+        plant.texture_ground()  # the chase view is PyBullet's TinyRenderer
         size = (2 * PANE_W, PANE_H + BAR_H)
         self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
         if not self._writer.isOpened():

@@ -76,6 +76,9 @@ def limit_cli_args(limits: ActuatorLimits) -> list[str]:
     return [part for flag, name in LIMIT_FLAGS.items() for part in (flag, repr(float(getattr(limits, name))))]
 
 
+LOCKSTEP_POLL_S = 0.02  # s: in lockstep the longest a stop signal waits for the loop to see it
+
+
 def serve(bus, ecu: ActuatorEcu, realtime: bool, parent_pid: int | None, stop_flag: list[bool]) -> dict:
     tick_s = ecu.config.tick_s
     next_tick = time.monotonic() + tick_s
@@ -87,7 +90,7 @@ def serve(bus, ecu: ActuatorEcu, realtime: bool, parent_pid: int | None, stop_fl
             next_poll = now + 0.25
             if not parent_alive(parent_pid):
                 break
-        timeout = max(0.0, next_tick - now) if realtime else 0.1
+        timeout = max(0.0, next_tick - now) if realtime else LOCKSTEP_POLL_S
         msg = bus.recv(timeout=timeout)
         if msg is not None:
             name = ecu.receive(msg, time.monotonic() if realtime else None)

@@ -211,8 +211,9 @@ class Plant:
                                   normals=[[0, 0, 1]] * len(verts), physicsClientId=c)
         self.ground = p.createMultiBody(0, plane, vis, physicsClientId=c)
         p.changeDynamics(self.ground, -1, lateralFriction=GROUND_FRICTION, restitution=0.0, physicsClientId=c)
-        self._ground_tex = p.loadTexture(str(self.texture_path), physicsClientId=c)
-        p.changeVisualShape(self.ground, -1, textureUniqueId=self._ground_tex, physicsClientId=c)
+        self._ground_tex: int | None = None
+        if self.config.camera.backend == "tiny" or self.config.gui:
+            self.texture_ground()
 
         # Grass surround: a ring of quads (1 m near the layout, coarser further out), visual only.
         verts, uvs, idx = [], [], []
@@ -239,6 +240,15 @@ class Plant:
             tmp.replace(grass)
         self._grass_tex = p.loadTexture(str(grass), physicsClientId=c)
         p.changeVisualShape(self.surround, -1, textureUniqueId=self._grass_tex, physicsClientId=c)
+
+    def texture_ground(self) -> None:
+        """Give PyBullet's ground its texture (once), for PyBullet's renderers: TinyRenderer, the GUI,
+        a run video's chase view. The homography camera reads the PNG itself, so a plant without
+        them skips this (decoding the texture into PyBullet cost 0.16 s per plant on paper)."""
+        if self._ground_tex is None:
+            c = self._client
+            self._ground_tex = p.loadTexture(str(self.texture_path), physicsClientId=c)
+            p.changeVisualShape(self.ground, -1, textureUniqueId=self._ground_tex, physicsClientId=c)
 
     def _load_car(self) -> None:
         c = self._client
@@ -459,7 +469,8 @@ class Plant:
     # ------------------------------------------------------------------ lifetime
     @property
     def client(self) -> int:
-        """The PyBullet physics client id (to add obstacles or debug drawing; not for driving)."""
+        """The PyBullet physics client id (to add obstacles or debug drawing; not for driving). With the
+        homography camera and no GUI its ground has no texture until `texture_ground()`."""
         if self._client is None:
             raise RuntimeError("plant is closed")
         return self._client

@@ -113,6 +113,20 @@ def test_road_surface():
     assert not surface.on_road(np.array([[2.5, 1.5], [1.5, 0.5 + 0.3], [-1.0, 0.5], [2.05, 1.05]])).any()
 
 
+@pytest.mark.parametrize("name", ["loop", "paper"])
+def test_road_surface_from_the_texture_cache_is_the_drawing(name):
+    """The surface reads the layout's drawing from the texture cache (a PNG, lossless): the same
+    road as drawing it afresh."""
+    from track_tiles.render import render_layout
+
+    layout = load_layout(name)
+    image = render_layout(layout, 100, DEFAULT_SPEC).astype(np.int16)
+    grass = np.array(DEFAULT_SPEC.grass_rgb, np.int16)
+    half = np.abs(np.array(DEFAULT_SPEC.asphalt_rgb, np.int16) - grass).sum() / 2
+    expected = np.abs(image - grass).sum(axis=2) > half
+    assert np.array_equal(RoadSurface(layout).mask, expected)
+
+
 def test_road_surface_few_points_path_is_the_array_path():
     """Up to 8 points (the wheels, every cycle) are looked up one by one: the same answer as the
     array path, at pixel edges, outside the layout and for NaN / inf points too."""

@@ -445,3 +445,26 @@ def test_domain_randomisation_is_off_by_default_and_seeded():
         er = a.episode_randomisation
         assert abs(er.camera_dz) <= dr.camera_height and abs(er.camera_dpitch) <= math.radians(dr.camera_pitch_deg)
         assert all(1 - dr.texture_tint <= v <= 1 for v in er.tint)
+
+
+def test_pybullets_ground_is_textured_for_pybullets_renderers_only(tmp_path):
+    """With the homography camera and no GUI nothing of PyBullet renders the ground, so its texture
+    is not decoded into PyBullet; a run video's chase view (TinyRenderer) asks for it and sees the
+    track (asphalt grey where an untextured ground is plain white)."""
+    from bench.drive.video import PANE_H, PANE_W, RunVideo
+
+    with Plant(LOOP, PlantConfig(camera=CameraConfig(backend="homography"))) as pl:
+        pl.reset(1.0, 0.4, 0.0)
+        assert pl._ground_tex is None
+        video = RunVideo(tmp_path / "run.mp4", pl, 10.0)
+        try:
+            assert pl._ground_tex is not None
+            chase = video._chase()
+            assert chase.shape == (PANE_H, PANE_W, 3)
+            asphalt = np.all(np.abs(chase.astype(int) - TRACK.asphalt_rgb) < 40, axis=2).mean()
+            assert asphalt > 0.05, asphalt
+            video.add(0.0, pl.camera_image(), "test")
+        finally:
+            video.close()
+    with Plant(LOOP, PlantConfig()) as tiny:
+        assert tiny._ground_tex is not None

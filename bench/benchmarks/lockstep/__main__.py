@@ -97,6 +97,7 @@ def _series(path_: Path) -> list[dict]:
 def network_rtf(workers: dict[str, TreeWorker], tmp: Path, repeats: int, strategy: str) -> None:
     ecus = ("emulator", "inprocess")
     rtf: dict[tuple[str, str], list[float]] = {(p, e): [] for p in PATHS for e in ecus}
+    fixed: dict[tuple[str, str], list[float]] = {(p, e): [] for p in PATHS for e in ecus}
     series: dict[tuple[str, str], list[dict]] = {}
     sim_s = 0.0
     for r in range(repeats):
@@ -107,6 +108,7 @@ def network_rtf(workers: dict[str, TreeWorker], tmp: Path, repeats: int, strateg
                 done = workers[name].drive(ecu, strategy, out)
                 sim_s = done["sim_s"]
                 rtf[name, ecu].append(sim_s / done["wall_s"])
+                fixed[name, ecu].append(done["run_wall_s"] - done["wall_s"])
                 series[name, ecu] = _series(Path(done["series"]))
     print(f"== 2. network pilot ({strategy}) on the paper route, lockstep, {sim_s:.2f} s simulated: drive loop "
           f"real-time factor, median of {repeats}, interleaved")
@@ -115,6 +117,10 @@ def network_rtf(workers: dict[str, TreeWorker], tmp: Path, repeats: int, strateg
         b, n = statistics.median(rtf["before", ecu]), statistics.median(rtf["now", ecu])
         same = "identical" if series["before", ecu] == series["now", ecu] else "DIFFER"
         print(f"  {label:<36} {b:>7.1f}x {n:>7.1f}x {n / b:>8.2f}x  {same} ({len(series['now', ecu])} rows)")
+    print("  a run's fixed costs (the whole run but its drive: plant, child processes, results and figures):")
+    for ecu, label in (("emulator", "over the bus"), ("inprocess", "in process")):
+        b, n = statistics.median(fixed["before", ecu]), statistics.median(fixed["now", ecu])
+        print(f"  {label:<36} {b:>6.2f} s {n:>6.2f} s {b / n:>8.2f}x")
 
 
 def campaign(workers: dict[str, TreeWorker], tmp: Path, runs: int, strategy: str) -> None:

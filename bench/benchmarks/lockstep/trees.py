@@ -49,14 +49,15 @@ prepared = None
 for line in sys.stdin:
     req = json.loads(line)
     if req["op"] == "drive":
-        extra = {"figures": "none"} if has_figures else {}
+        extra = {"figures": "all"} if has_figures else {}  # as before, when every run drew its figures
         cfg = RunConfig(layout="paper", ecu=req["ecu"], pilot="nets", strategy=req["strategy"], out=req["out"],
                         **extra)
         if prepared is None:
             prepared = run_mod.prepare(cfg)
+        t0 = time.perf_counter()
         done = run_mod.drive_configured(cfg, prepared, log=lambda *a, **k: None)
         answer = {"sim_s": done.result.summary.duration, "wall_s": walls[-1],
-                  "series": str(done.result.series_path)}
+                  "run_wall_s": time.perf_counter() - t0, "series": str(done.result.series_path)}
     else:  # campaign: seeded routes on the paper layout, one arm, in this process one after the other
         from bench.evaluation.campaign import default_arms, plan_tasks, run_task
         arms = [a for a in default_arms() if a.name == req["strategy"]]

@@ -107,3 +107,25 @@ def test_the_module_forms_still_work(module):
     proc = subprocess.run([sys.executable, "-m", module, "--help"], cwd=REPO, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0 and "usage:" in proc.stdout, proc.stderr
+
+
+def test_the_lockstep_benchmarks_tree_before_is_that_commits_files_with_todays_weights():
+    """`before_tree` gives the files of the commit before part 4 (its own codec, no `trees.py`) with
+    today's network weights; a commit git does not have is a TreeError saying so (the benchmark then
+    skips its sections 2 and 3 with that line)."""
+    import subprocess
+
+    from bench.benchmarks.lockstep.trees import BEFORE_REV, REPO, TreeError, before_tree
+
+    with pytest.raises(TreeError, match="no commit 0000000"):
+        with before_tree("0000000"):
+            pass
+    if subprocess.run(["git", "-C", str(REPO), "cat-file", "-e", f"{BEFORE_REV}^{{commit}}"],
+                      capture_output=True).returncode != 0:
+        pytest.skip(f"this clone has no commit {BEFORE_REV} (shallow?); the missing-commit case above ran")
+    with before_tree() as tree:
+        assert (tree / "can_dbc" / "codec.py").exists() and not (tree / "bench/benchmarks/lockstep/trees.py").exists()
+        ours = sorted(p.relative_to(REPO / "nets/weights") for p in (REPO / "nets/weights").rglob("*") if p.is_file())
+        theirs = sorted(p.relative_to(tree / "nets/weights") for p in (tree / "nets/weights").rglob("*") if p.is_file())
+        assert ours == theirs
+        assert all((tree / "nets/weights" / f).read_bytes() == (REPO / "nets/weights" / f).read_bytes() for f in ours)

@@ -179,6 +179,16 @@ def ground_texture(layout: Layout, px_per_m: float = 256, spec: TrackSpec = DEFA
     return out
 
 
+def layout_drawing(layout: Layout, px_per_m: float, spec: TrackSpec = DEFAULT_SPEC) -> np.ndarray:
+    """`render_layout`'s drawing (H, W, 3 uint8 RGB), read from the texture cache: rendered once per
+    layout, resolution and spec; PNG is lossless, so the same pixels as rendering it afresh, at a
+    fraction of the cost (the road surface and every run's figures start from it)."""
+    bgr = cv2.imread(str(ground_texture(layout, px_per_m, spec)), cv2.IMREAD_COLOR)
+    if bgr is None:  # a cache file another process is replacing, or removed meanwhile
+        return render_layout(layout, px_per_m, spec)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
 def _write_png(path: FsPath, rgb: np.ndarray) -> None:
     ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     if not ok:
@@ -197,7 +207,7 @@ def render_picture(layout: Layout, out: str | FsPath, px_per_m: float = 100, gri
 
     `overlay(canvas)` may draw more in world coordinates (e.g. a planned route) before saving.
     """
-    image = render_layout(layout, px_per_m, spec)
+    image = layout_drawing(layout, px_per_m, spec)
     margin = int(0.4 * px_per_m)
     framed = np.full((image.shape[0] + margin, image.shape[1] + margin, 3), 255, np.uint8)
     framed[margin:, margin:] = image

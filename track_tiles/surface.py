@@ -8,20 +8,16 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 
 from .layout import Layout
-from .render import ground_texture
+from .render import layout_drawing
 from .spec import DEFAULT_SPEC, TrackSpec
 
 
 class RoadSurface:
     def __init__(self, layout: Layout, px_per_m: float = 100.0, spec: TrackSpec = DEFAULT_SPEC):
-        # The drawing from the texture cache (rendered once per layout, resolution and spec; PNG is
-        # lossless, so the same pixels as rendering it here, without the 0.1 s per run).
-        bgr = cv2.imread(str(ground_texture(layout, px_per_m, spec)), cv2.IMREAD_COLOR)
-        image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.int16)
+        image = layout_drawing(layout, px_per_m, spec).astype(np.int16)  # from the texture cache
         grass = np.array(spec.grass_rgb, np.int16)
         # Anti-aliased edge pixels count as road once they are more than half asphalt or paint.
         distance_from_grass = np.abs(image - grass).sum(axis=2)

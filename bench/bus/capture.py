@@ -107,6 +107,10 @@ class _Stop:
 
     def __call__(self, signum: int, _frame: object) -> None:
         self.signal = signum
+        # Once stopping, a repeated SIGTERM / SIGHUP must not turn the clean end (drain, close the
+        # files) into a death by signal: the bench and a user may both send one. SIGKILL still ends it.
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def _say(text: str) -> None:

@@ -67,6 +67,7 @@ class ChildProcess:
         for reader in self._readers:
             reader.start()
         self._ready_timeout = ready_timeout
+        self._terminated = False  # SIGTERM sent
         if wait:
             self.wait_ready()
 
@@ -120,14 +121,17 @@ class ChildProcess:
                 return
 
     def terminate(self) -> None:
-        """SIGTERM without waiting (to stop several children at once; `stop()` then waits)."""
-        if self.running():
+        """SIGTERM without waiting (to stop several children at once; `stop()` then waits). Once:
+        a second SIGTERM could reach a child after its clean end restored the default action."""
+        if self.running() and not self._terminated:
             self.popen.send_signal(signal.SIGTERM)
+            self._terminated = True
 
     def stop(self, timeout: float = 5.0) -> int:
-        """SIGTERM, wait for the clean exit (SIGKILL after `timeout`); the exit code."""
+        """SIGTERM (unless `terminate` sent it), wait for the clean exit (SIGKILL after `timeout`);
+        the exit code."""
         if self.running():
-            self.popen.send_signal(signal.SIGTERM)
+            self.terminate()
             try:
                 self.popen.wait(timeout=timeout)
             except subprocess.TimeoutExpired:

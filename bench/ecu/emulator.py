@@ -147,6 +147,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench emulator") 
 
     def on_signal(signum, frame):
         stop_flag[0] = True
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a repeat must not turn the clean end into a death
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, signal.SIG_IGN if args.ignore_sigint else on_signal)

@@ -452,3 +452,24 @@ def test_children_run_the_same_code_as_the_bench():
     first = child.child_environment()["PYTHONPATH"].split(os.pathsep)[0]
     assert (Path(first) / "bench" / "bus" / "child.py").samefile(child.__file__)
     assert child.child_environment()["PYTHONUNBUFFERED"] == "1"
+
+
+def test_a_capture_sent_sigterm_again_and_again_still_ends_cleanly(tmp_path):
+    """The bench signals the capture once it stops and a user may too: repeated SIGTERMs while it
+    drains and closes its files must not kill it (exit 0, the log whole), as they did before."""
+    config = udp_config()
+    capture = start_capture(config, tmp_path, nice=0)
+    with open_bus(config, node="test") as bus:
+        for msg in frames(20):
+            bus.send(msg)
+    time.sleep(0.2)
+    capture.terminate()
+    while capture.running():
+        try:
+            capture.popen.send_signal(signal.SIGTERM)
+        except ProcessLookupError:
+            break
+        time.sleep(0.002)
+    result = capture.end()
+    assert result.returncode == 0 and result.frames == 20
+    assert len(read_log(tmp_path / "can.log")) == 20

@@ -57,3 +57,23 @@ def test_a_long_running_external_ecu_serves_run_after_run(tmp_path):
                                   cwd=REPO, env=env, capture_output=True, text=True, timeout=180)
             assert proc.returncode == 0, f"run {n}: " + proc.stdout[-2000:] + proc.stderr[-2000:]
             assert json.loads((out / "summary.json").read_text())["success"], n
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_the_emulator_sent_sigterm_again_and_again_still_ends_cleanly(clock):
+    """A run signals its emulator once it stops (beside the capture, in lockstep) and a user may
+    too: repeated SIGTERMs while it ends must not turn its clean exit into a death by signal."""
+    import signal
+    import time
+
+    bus = resolve_bus_config(run_id=new_run_id())
+    emulator = ChildProcess("actuator emulator", "bench.ecu.emulator", [*bus.to_cli_args(), "--clock", clock],
+                            READY_PREFIX)
+    emulator.terminate()
+    while emulator.running():
+        try:
+            emulator.popen.send_signal(signal.SIGTERM)
+        except ProcessLookupError:
+            break
+        time.sleep(0.002)
+    assert emulator.stop() == 0, emulator.stderr_text[-500:]

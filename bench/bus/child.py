@@ -121,8 +121,8 @@ class ChildProcess:
                 return
 
     def terminate(self) -> None:
-        """SIGTERM without waiting (to stop several children at once; `stop()` then waits). Once:
-        a second SIGTERM could reach a child after its clean end restored the default action."""
+        """SIGTERM without waiting (to stop several children at once; `stop()` then waits). Sent
+        once: one asks for the clean end, and a child must not be hurried out of it."""
         if self.running() and not self._terminated:
             self.popen.send_signal(signal.SIGTERM)
             self._terminated = True

@@ -244,7 +244,7 @@ class Plant:
     def texture_ground(self) -> None:
         """Give PyBullet's ground its texture (once), for PyBullet's renderers: TinyRenderer, the GUI,
         a run video's chase view. The homography camera reads the PNG itself, so a plant without
-        them skips this (decoding the texture into PyBullet cost 0.16 s per plant on paper)."""
+        them skips the decoding, a noticeable part of a short run's fixed cost (bench/benchmarks)."""
         if self._ground_tex is None:
             c = self._client
             self._ground_tex = p.loadTexture(str(self.texture_path), physicsClientId=c)

@@ -59,6 +59,22 @@ def _log_without_timestamps(path: Path) -> list[str]:
     return [line.split(" ", 1)[1] for line in path.read_text().splitlines() if line.strip()]
 
 
+def _per_process(frames: list[str]) -> dict[str, list[str]]:
+    """The frames ("[vcan0 ]ID#DATA ...") of each sending process in their order: the bench's (the
+    DBC's PILOT and PLANT nodes, one socket) and the ECU's. The host-local bus keeps each sender's
+    order but not the interleaving of two senders (UDP multicast: `bench/bus/host_local.py`): under
+    load a capture can log the ECU's answer after the bench's next VehicleState, so a log is
+    compared sender by sender."""
+    codec = Codec()
+    bench_nodes = {"PILOT", "PLANT"}
+    out: dict[str, list[str]] = {"bench": [], "ecu": []}
+    for frame in frames:
+        ident = int(frame.split()[-2 if frame.split()[-1] in ("R", "T") else -1].split("#")[0], 16)
+        senders = set(codec.db.get_message_by_frame_id(ident).senders)
+        out["bench" if senders <= bench_nodes else "ecu"].append(frame)
+    return out
+
+
 def test_lockstep_runs_give_identical_logs(tmp_path):
     logs = []
     for i in range(2):
@@ -70,7 +86,7 @@ def test_lockstep_runs_give_identical_logs(tmp_path):
         rejects = driven.folder.read_summary()["ecu_rejects"]
         assert rejects and not any(rejects.values())  # and none of its own frames is an ID_CONFLICT
     assert len(logs[0]) > 1000
-    assert logs[0] == logs[1]
+    assert _per_process(logs[0]) == _per_process(logs[1])
     # And the series agree too (the plant is deterministic; the ECU in lockstep is).
     a = (tmp_path / "run0" / "series.csv").read_text()
     b = (tmp_path / "run1" / "series.csv").read_text()
@@ -89,7 +105,7 @@ def test_bus_and_in_process_ecu_send_the_same_frames(tmp_path):
         drive(plant, run.route, ExpertDriver(run.route), RoadSurface(run.layout), tmp_path / "s.csv", inproc,
               route_service=RouteService(codec, run.planner, ExpertConfig().decel))  # the pilot's RouteStatus too
     in_process = [f"{m.arbitration_id:03X}#{bytes(m.data).hex().upper()}" for m in inproc.frames]
-    assert on_bus == in_process
+    assert len(on_bus) == len(in_process) and _per_process(on_bus) == _per_process(in_process)
 
 
 def test_watchdog_safe_stop_over_the_bus_when_the_pilot_goes_silent():

@@ -229,6 +229,7 @@ class RoutePlanner:
     def plan(self, start: tuple[float, float, float], goal: tuple[float, float], *,
              turn_max_radius: float | None = None,
              prefer_lane: tuple[str, int, int] | None = None,
+             through: Sequence[tuple[str, int, int]] = (),
              min_length: float = MIN_ROUTE_LENGTH) -> Route:
         """Shortest route from ``start`` = (x, y, yaw_rad) to ``goal`` = (x, y), at least
         ``min_length`` long (a goal closer than that ahead is reached by a lap, if there is one).
@@ -236,6 +237,9 @@ class RoutePlanner:
         ``prefer_lane`` = (road id, lane section index, lane id): the lane the car is known to be
         on (a replan mid-route); where it is among the start's plausible lanes, the route starts
         on it (inside a junction every connecting lane overlaps the car's at first).
+        ``through``: the lanes the route must take next, in order, after the start's lane (a replan
+        from a manoeuvre's start while the car is already inside its junction keeps the manoeuvre
+        the car is driving, not the shortest one from the junction's entry).
 
         Raises :class:`OffRoadError` (a :class:`RoutingError`) when a pose is off every road,
         :class:`UnreachableError` when the goal's lane cannot be reached.
@@ -249,10 +253,15 @@ class RoutePlanner:
         if prefer_lane is not None:
             preferred = [p for p in starts if (p.key.road_id, p.key.section_index, p.key.lane_id) == tuple(prefer_lane)]
             starts = preferred or starts
+        fixed = [LaneKey(str(r), int(i), int(lane)) for r, i, lane in through]
+        if fixed:
+            starts = [p for p in starts if self._chained([p.key, *fixed])]
+            if not starts:
+                raise ValueError(f"lanes {', '.join(map(str, fixed))} do not follow the start's lane")
         goals = self._goal_candidates(gx, gy)
         best: tuple[float, list[LaneKey], LanePosition, LanePosition] | None = None
         for origin in starts:
-            for cost, path, target in self._routes_from(origin, goals, min_length):
+            for cost, path, target in self._routes_from(origin, goals, min_length, fixed):
                 if cost >= min_length - 1e-9 and (best is None or cost < best[0] - 1e-9):
                     best = (cost, path, origin, target)
         if best is None:
@@ -274,21 +283,33 @@ class RoutePlanner:
         radius = self.turn_max_radius if turn_max_radius is None else turn_max_radius
         return self._assemble(path, origin, target, (sx, sy, syaw), (gx, gy), radius)
 
-    def _routes_from(self, origin: LanePosition, goals: Sequence[LanePosition], min_length: float):
-        """(cost, lane path, goal) for every reachable goal candidate; a goal ahead on the start's
-        lane by less than `min_length` is reached by the lap back to it, if any."""
+    def _chained(self, keys: Sequence[LaneKey]) -> bool:
+        """Whether each lane of `keys` leads into the next."""
+        return all(b in self._succ.get(a, ()) for a, b in zip(keys, keys[1:]))
+
+    def _routes_from(self, origin: LanePosition, goals: Sequence[LanePosition], min_length: float,
+                     through: Sequence[LaneKey] = ()):
+        """(cost, lane path, goal) for every reachable goal candidate, the route taking the lanes
+        `through` first; a goal ahead on the start's lane by less than `min_length` is reached by
+        the lap back to it, if any."""
         lanes = self.lane_graph.lanes
-        remaining = lanes[origin.key].length - origin.s
-        sources = {key: remaining for key in self._succ[origin.key]}
+        head = [origin.key, *through]
+        along = lanes[origin.key].length - origin.s  # cost to the start of head[k] (k >= 1)
+        for k, key in enumerate(through, start=1):
+            for target in goals:
+                if target.key == key:
+                    yield along + target.s, head[:k + 1], target
+            along += lanes[key].length
+        sources = {key: along for key in self._succ[head[-1]]}
         dist, pred = _dijkstra(self._succ, lanes, sources, {g.key for g in goals})
         for target in goals:
-            if target.key == origin.key and target.s - origin.s >= max(min_length, 0.0) - 1e-9:
+            if not through and target.key == origin.key and target.s - origin.s >= max(min_length, 0.0) - 1e-9:
                 yield target.s - origin.s, [origin.key], target
             elif target.key in dist:
                 chain = [target.key]
                 while pred[chain[-1]] is not None:
                     chain.append(pred[chain[-1]])  # type: ignore[arg-type]
-                yield dist[target.key] + target.s, [origin.key] + chain[::-1], target
+                yield dist[target.key] + target.s, head + chain[::-1], target
 
     def _assemble(self, path: list[LaneKey], origin: LanePosition, target: LanePosition,
                   start_pose: tuple[float, float, float], goal_xy: tuple[float, float],

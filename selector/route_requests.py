@@ -112,11 +112,13 @@ class Anchor:
     start on the route being driven, `behind` metres back along it, on lane `lane` (road, lane
     section, lane). Planning from there keeps the whole manoeuvre in the new route: a route
     planned from mid-bend would see less than the 45 degrees that make a turn instruction, and
-    the selector would hand the rest of the turn to Follow Lane."""
+    the selector would hand the rest of the turn to Follow Lane. `through`: the lanes after
+    `lane` the car has already entered (inside the junction: the manoeuvre it is committed to)."""
 
     pose: tuple[float, float, float]
     behind: float
     lane: tuple[str, int, int] | None = None
+    through: tuple[tuple[str, int, int], ...] = ()
 
 
 def decide(planner, request: RouteRequest, pose: tuple[float, float, float], speed: float, *,
@@ -135,7 +137,8 @@ def decide(planner, request: RouteRequest, pose: tuple[float, float, float], spe
     # by the car's speed (not the lap a run's own route takes to a goal at its start)
     try:
         if anchor is not None:
-            route = planner.plan(anchor.pose, request.goal, prefer_lane=anchor.lane, min_length=0.0)
+            route = planner.plan(anchor.pose, request.goal, prefer_lane=anchor.lane, through=anchor.through,
+                                 min_length=0.0)
         else:
             route = planner.plan(pose, request.goal, prefer_lane=on_lane, min_length=0.0)
     except OffRoadError as exc:

@@ -347,10 +347,17 @@ def _parse_routes(node: yaml.Node, layout: Layout) -> tuple[dict[str, RouteSpec]
     problems: list[Problem] = []
     if not isinstance(node, yaml.MappingNode):
         return routes, [Problem("`routes` must map route names to {start: ..., goal: ...}", node.start_mark.line + 1)]
+    seen: set[str] = set()
     for name_node, spec_node in node.value:
         line = spec_node.start_mark.line + 1
+        if name_node.value in seen:
+            problems.append(Problem(f"route {name_node.value!r} is defined twice", line))
+            continue
+        seen.add(name_node.value)
         try:
             data = yaml.safe_load(yaml.serialize(spec_node))
+            if not isinstance(data, dict):
+                raise ValueError(f"needs `start` and `goal`, got {data!r}")
             start = _parse_route_pose(data.get("start"), layout, need_heading=True)
             goal = _parse_route_pose(data.get("goal"), layout, need_heading=True)
             routes[name_node.value] = RouteSpec(name_node.value, start, goal)
@@ -363,17 +370,19 @@ def _parse_route_pose(data: object, layout: Layout, need_heading: bool) -> Route
     if not isinstance(data, dict) or "cell" not in data:
         raise ValueError("start and goal need `cell: [row, column]` (counted from 1)")
     cell = data["cell"]
-    if not (isinstance(cell, list) and len(cell) == 2 and all(isinstance(v, int) for v in cell)):
+    if not (isinstance(cell, list) and len(cell) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in cell)):
         raise ValueError(f"cell {cell!r} must be [row, column]")
     r, c = cell[0] - 1, cell[1] - 1
     if not (0 <= r < layout.rows and 0 <= c < layout.cols):
         raise ValueError(f"cell {cell} is outside the {layout.rows}x{layout.cols} grid")
     tile = layout.tile_at(r, c)
-    if tile is None or tile.kind.footprint != (1, 1) or tile.kind.is_junction or len(tile.ports()) != 2:
+    sides = [p.side for p in tile.ports()] if tile is not None else []
+    if (tile is None or tile.kind.footprint != (1, 1) or tile.kind.is_junction or len(sides) != 2
+            or sides[0].opposite != sides[1]):  # a curve mat has two ports, but not opposite
         raise ValueError(f"cell {cell} must be a straight mat (straight or start_stop), not "
                          f"{'grass' if tile is None else tile.kind.name}")
     heading = _parse_side(data.get("heading"))
-    sides = {p.side for p in tile.ports()}
     if heading is None and need_heading:
         raise ValueError(f"cell {cell} needs a `heading`, the direction of travel (one of "
                          f"{', '.join(s.name for s in sides)})")

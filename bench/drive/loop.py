@@ -129,9 +129,7 @@ class _Recorder:
             **(self.pilot.extra_row() if self.extra_columns else {}),
         })
         wheels = self.plant.wheel_positions()
-        i = min(int(route.s.searchsorted(progress.s)), len(route.s) - 1)
-        offsets = wheel_lateral_offsets(progress.lateral_offset, np.array([state.x, state.y]),
-                                        float(route.heading[i]), wheels)
+        offsets = wheel_lateral_offsets(route, progress.s, wheels)
         return self.detector.update(state.t, progress.s, offsets, self.surface.on_road(wheels),
                                     self.plant.chassis_contacts())
 

@@ -6,7 +6,8 @@ each row in one `os.write` (`bench.output.WholeLineFile`), so a crash or Ctrl-C 
 row being written and a full disk leaves whole rows only.
 
 Events (edge-triggered: one event when a condition starts, not one per cycle):
-- LANE_DEPARTURE: a wheel's contact point beyond the outer edge of a line bounding the lane
+- LANE_DEPARTURE: a wheel's contact point (projected onto the lane centre on its own) beyond the
+  outer edge of a line bounding the lane
   (right: the edge line; left: the centre line), offsets measured from the route's lane centre;
 - LEFT_ROAD: a wheel's contact point on grass (the road surface as drawn on the ground texture);
 - COLLISION: the chassis touches anything but through its wheels (e.g. it rolled over);
@@ -62,6 +63,7 @@ import numpy as np
 
 from selector.behaviors import Behavior
 from selector.interface import EntryInterface, VehicleState
+from selector.route import Route, project_onto_polyline
 from selector.route_tracker import RouteProgress
 from track_tiles.spec import DEFAULT_SPEC, TrackSpec
 from vehicle_urdf.car_spec import G, CarSpec
@@ -171,13 +173,17 @@ def lane_bounds(spec: TrackSpec = DEFAULT_SPEC) -> tuple[float, float]:
     return -(half + spec.edge_line_width), half + spec.centre_line_width / 2
 
 
-def wheel_lateral_offsets(car_lateral: float, car_xy: np.ndarray, path_heading: float,
-                          wheels_xy: np.ndarray) -> np.ndarray:
-    """Lateral offsets of the wheels from the lane centre, from the car's own offset and the
-    wheels' positions relative to it along the lane's normal (the lane is locally straight at
-    the scale of the car)."""
-    normal = np.array([-math.sin(path_heading), math.cos(path_heading)])
-    return car_lateral + (np.asarray(wheels_xy) - np.asarray(car_xy)) @ normal
+WHEEL_REACH = 0.5  # m of route either side of the car's s that holds every wheel's foot on the lane centre
+
+
+def wheel_lateral_offsets(route: Route, s: float, wheels_xy: np.ndarray) -> np.ndarray:
+    """Signed lateral offsets of the wheels from the lane centre (left positive), each wheel
+    projected onto the route's centreline near the car's `s`: under a car on a sharp bend the lane
+    curves, and one normal at the car's reference point misplaces the front wheels by centimetres."""
+    lo = max(int(route.s.searchsorted(s - WHEEL_REACH)) - 1, 0)
+    hi = int(route.s.searchsorted(s + WHEEL_REACH)) + 1
+    return np.array([project_onto_polyline(float(x), float(y), route.x, route.y, route.s, route.heading, lo, hi).lateral
+                     for x, y in np.asarray(wheels_xy)])
 
 
 @dataclass

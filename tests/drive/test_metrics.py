@@ -49,12 +49,32 @@ def test_lane_bounds_come_from_the_lines():
     assert right == pytest.approx(-(0.1 + 0.02)) and left == pytest.approx(0.1 + 0.0075)
 
 
-def test_wheel_offsets_on_a_straight_and_rotated_lane():
-    wheels = np.array([[1.0, 0.05], [1.0, -0.05]])  # along a lane heading east at y = 0
-    assert wheel_lateral_offsets(0.0, np.array([0.9, 0.0]), 0.0, wheels) == pytest.approx([0.05, -0.05])
-    # The same car on a lane heading north: offsets are along -x.
-    wheels_n = np.array([[-0.05, 1.0], [0.05, 1.0]])
-    assert wheel_lateral_offsets(0.01, np.array([0.0, 0.9]), math.pi / 2, wheels_n) == pytest.approx([0.06, -0.04])
+@pytest.fixture(scope="module")
+def loop_route(tmp_path_factory):
+    """The loop layout's default route: straights and four sharp (0.4 m lane radius) bends."""
+    from selector.route_planner import RoutePlanner
+    from track_tiles.layout import route_pose_world
+    from track_tiles.opendrive_export import write_opendrive
+    layout = load_layout("loop")
+    planner = RoutePlanner.from_file(write_opendrive(layout, tmp_path_factory.mktemp("loop") / "loop.xodr"))
+    spec = layout.routes["default"]
+    pose = lambda p: route_pose_world(layout, p, DEFAULT_SPEC.lane_centre_offset)  # noqa: E731
+    return planner.plan(pose(spec.start), pose(spec.goal)[:2])
+
+
+@pytest.mark.parametrize("ahead", [0.0, 0.165, -0.05])  # a rear, a front (the wheelbase ahead), a wheel behind
+def test_wheel_offsets_are_measured_where_each_wheel_is_on_straights_and_bends(loop_route, ahead):
+    """A wheel put d off the lane centre along the lane's normal *at its own place* has offset d,
+    wherever the car's reference point is: on a bend too (one normal at the car's s would not)."""
+    r = loop_route
+    bend = np.abs(np.diff(r.heading)) > 1e-6
+    assert bend.any() and (~bend).any()  # the route has both
+    for k in range(40, len(r.s) - 40, 7):
+        normal = np.array([-math.sin(r.heading[k]), math.cos(r.heading[k])])
+        d = np.array([0.11, -0.12, 0.05, 0.0])
+        wheels = np.array([r.x[k], r.y[k]]) + d[:, None] * normal
+        car_s = float(r.s[k]) - ahead  # the car's reference point `ahead` m behind the wheels
+        assert wheel_lateral_offsets(r, car_s, wheels) == pytest.approx(d, abs=2e-3), k
 
 
 def test_event_details_are_formatted_only_when_an_event_happens(monkeypatch):

@@ -16,7 +16,8 @@ import pytest
 
 from bench.bus.selection import new_run_id
 from bench.drive.config import RunConfig
-from bench.nodes.route_link import CommandCentreNode, RouteService, ScriptedCommandCentre, parse_route_requests
+from bench.nodes.route_link import (CommandCentreNode, RouteService, ScriptedCommandCentre, anchor_for,
+                                   parse_route_requests)
 from bench.drive.run import drive_configured, prepare
 from can_dbc.codec import Codec
 from selector.behavior_selector import BehaviorSelector, SelectorState, rerouted
@@ -219,6 +220,49 @@ def test_a_request_inside_a_junction_keeps_the_connecting_lane_the_car_is_on(pap
                                                             if p.route_s_end > ins.s_start + 1e-6][:2], ins
         car_on_new = RouteTracker(d.route).update(*pose)  # the drive's new tracker finds the car inside it
         assert car_on_new.s == pytest.approx(s - ins.s_start, abs=0.03), ins
+
+
+def test_a_request_inside_a_junction_keeps_the_manoeuvre_the_car_is_driving(paper):
+    """A goal whose shortest route from the junction's entry takes another exit: a car already
+    inside the junction keeps the connecting lane it is on (the new route goes on from there), not
+    the shortest manoeuvre from the entry (which would start with the car off its lane)."""
+    layout, planner, start = paper
+    service, route, _, _ = _service(paper)
+    lanes, succ = planner.lane_graph.lanes, planner.lane_graph.graph.successors
+    key = lambda p: (p.road_id, p.section_index, p.lane_id)  # noqa: E731
+    tried = 0
+    for n, piece in enumerate(route.pieces):
+        if piece.junction_id is None or n == 0:
+            continue
+        entry = next(k for k in lanes if k == key(route.pieces[n - 1]))
+        for other in (k for k in succ(entry) if k != key(piece)):  # another manoeuvre at this junction
+            exit_lane = lanes[next(iter(succ(other)))]
+            i = len(exit_lane.x) // 2
+            goal = (float(exit_lane.x[i]), float(exit_lane.y[i]))
+            s = 0.5 * (piece.route_s_start + piece.route_s_end)  # the car half-way through its manoeuvre
+            j = int(np.searchsorted(route.s, s))
+            pose = (float(route.x[j]), float(route.y[j]), float(route.heading[j]))
+            from_entry = planner.plan(pose, goal, prefer_lane=key(route.pieces[n - 1]), min_length=0.0)
+            d = decide(planner, RouteRequest(1, goal), pose, 0.0, decel=1.5,
+                       anchor=anchor_for(route, RouteTracker(route).update(*pose)))
+            if d.result is not RequestResult.ACCEPTED:
+                continue
+            tried += 1
+            car_on_new = RouteTracker(d.route).update(*pose)
+            assert key(d.route.piece_at(car_on_new.s)) == key(piece), (piece, other)
+            assert abs(car_on_new.lateral_offset) < 0.01, (piece, other)
+            if key(from_entry.pieces[1]) != key(piece):
+                assert d.route.length > from_entry.length - 1e-6  # kept the manoeuvre though longer
+    assert tried >= 3  # the paper route's junctions give at least three such goals
+
+
+def test_the_planner_refuses_through_lanes_that_do_not_follow_the_start(paper):
+    layout, planner, start = paper
+    route = _service(paper)[1]
+    far = route.pieces[-1]
+    with pytest.raises(ValueError, match="do not follow"):
+        planner.plan(start, (float(route.x[-1]), float(route.y[-1])),
+                     through=[(far.road_id, far.section_index, far.lane_id)])
 
 
 def test_service_drops_broken_and_repeated_frames_and_counts_them(paper):

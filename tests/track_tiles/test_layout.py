@@ -126,6 +126,24 @@ def test_route_errors():
     assert "needs a `heading`" in str(_error(no_heading))
 
 
+def test_a_route_cannot_start_or_end_on_a_curve_mat():
+    """A curve mat has two ports too, but no straight lane: the car would be put off its lane."""
+    for which in ("start", "goal"):
+        curve = {"start": "{cell: [1, 1], heading: E}", "goal": "{cell: [1, 2], heading: W}"}
+        if which == "goal":
+            curve = {"start": "{cell: [1, 2], heading: E}", "goal": "{cell: [1, 1], heading: S}"}
+        text = LOOP + f"routes:\n  r: {{start: {curve['start']}, goal: {curve['goal']}}}\n"
+        assert "cell [1, 1] must be a straight mat" in str(_error(text)) and "not curve" in str(_error(text))
+
+
+def test_route_spec_shape_errors_name_the_route():
+    ok = "{start: {cell: [1, 2], heading: E}, goal: {cell: [3, 2], heading: W}}"
+    assert "route 'r' is defined twice" in str(_error(LOOP + f"routes:\n  r: {ok}\n  r: {ok}\n"))
+    assert "route 'r': needs `start` and `goal`, got 5" in str(_error(LOOP + "routes:\n  r: 5\n"))
+    flag = "{start: {cell: [true, 2], heading: E}, goal: {cell: [3, 2], heading: W}}"
+    assert "must be [row, column]" in str(_error(LOOP + f"routes:\n  r: {flag}\n"))  # a YAML bool is no row
+
+
 def test_route_pose_is_in_the_right_hand_lane():
     layout = parse_layout(LOOP + "routes:\n  r: {start: {cell: [1, 2], heading: E}, goal: {cell: [3, 2], heading: W}}\n")
     route = layout.routes["r"]

@@ -63,6 +63,8 @@ from .route import (DrivingInstruction, InstructionKind, OffRoadError, Route, Ro
                     UnreachableError, project_onto_polyline, wrap_angle)
 from .route_requests import STOP_MARGIN
 
+COORDINATE_RANGE = "[-100000, 100000] m"  # any map's coordinates; beyond, squared distances overflow
+
 __all__ = ["LanePosition", "RoutePlanner", "derive_instructions", "main"]
 
 #: A manoeuvre turns when its heading change exceeds this (rad).
@@ -244,8 +246,9 @@ class RoutePlanner:
         Raises :class:`OffRoadError` (a :class:`RoutingError`) when a pose is off every road,
         :class:`UnreachableError` when the goal's lane cannot be reached.
         """
-        sx, sy, syaw = (finite_number(f"start {n}", v) for n, v in zip(("x", "y", "yaw"), start))
-        gx, gy = (finite_number(f"goal {n}", v) for n, v in zip("xy", goal))
+        sx, sy = (finite_number(f"start {n}", v, COORDINATE_RANGE) for n, v in zip("xy", start[:2]))
+        syaw = finite_number("start yaw", start[2])
+        gx, gy = (finite_number(f"goal {n}", v, COORDINATE_RANGE) for n, v in zip("xy", goal))
         if turn_max_radius is not None:
             finite_number("turn_max_radius", turn_max_radius, TURN_MAX_RADIUS_RANGE)
         finite_number("min_length", min_length, "[0, 1000] m")

@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from selector.config_checks import ConfigError
 from selector.lane_graph import LaneKey, build_lane_graph
 from selector.opendrive import parse_opendrive, read_opendrive
 from selector.route import InstructionKind, RoutingError
@@ -242,6 +243,15 @@ def test_goal_off_every_road(junction):
     with pytest.raises(RoutingError, match=r"^goal \(20, 20\) is off every road: nearest lane is "
                                            r"road \d+ lane -?1 at"):
         junction.plan((1.5, -25.0, NORTH), (20.0, 20.0))
+
+
+@pytest.mark.parametrize("start, goal, name", [((1.5, -25.0, NORTH), (1e308, 1.0), "goal x"),
+                                               ((-2e5, -25.0, NORTH), (1.5, 25.0), "start x"),
+                                               ((1.5, float("inf"), NORTH), (1.5, 25.0), "start y")])
+def test_coordinates_beyond_any_map_are_one_error_line(junction, start, goal, name):
+    """Not a numpy overflow warning and a 300-digit distance: the coordinate named, with its range."""
+    with pytest.raises(ConfigError, match=rf"^{name} must be a finite number in \[-100000, 100000\] m"):
+        junction.plan(start, goal)
 
 
 def test_unreachable_goal_names_both_lanes(junction):

@@ -18,6 +18,7 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Mapping
 
 __all__ = ["ConfigError", "Interval", "check_numbers", "finite_number", "interval"]
@@ -64,6 +65,27 @@ def interval(text: str | Interval, integer: bool = False) -> Interval:
     if not lo <= hi:
         raise ValueError(f"empty interval: {text!r}")
     return Interval(lo, hi, m.group(1) == "(", m.group(4) == ")", m.group(5), integer)
+
+
+def read_config_text(path: str | Path) -> str:
+    """A config file's text, or a ConfigError naming the file: unreadable, a folder, or not UTF-8."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        line = exc.object[:exc.start].count(b"\n") + 1
+        raise ConfigError(f"{path}:{line}: not a text file (byte {exc.start} is not UTF-8)") from None
+
+
+def yaml_error_line(source: str, exc: Exception) -> str:
+    """A YAML parser's error as one line: file:line and the problem."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f"{source}:{mark.line + 1}" if mark is not None else source
+    problem = getattr(exc, "problem", None) or " ".join(str(exc).split())
+    return f"{where}: not valid YAML: {problem}"
 
 
 def _number_kind(value: Any) -> bool:

@@ -45,6 +45,7 @@ import can.cli
 import can.util
 
 from bench.arguments import OneLineErrorParser
+from selector.config_checks import ConfigError
 
 from .host_local import _IFF_UP, UDP_MULTICAST_DEFAULT_PORT, HostLocalUdpMulticastBus, _iface_flags
 
@@ -254,9 +255,15 @@ def _configured(key: str, path: str | None, context: str | None) -> Any:
     return None
 
 
+class BusUnavailable(ConfigError):
+    """The configured bus cannot be used here: an interface python-can does not know, or one that
+    does not open (no such channel, no driver). One line, before any process starts."""
+
+
 def _finish(cfg: dict[str, Any], *, source: str, note: str = "", run_id: str) -> BusConfig:
     cfg = dict(cfg)
     interface = cfg.pop("interface")
+
     channel = cfg.pop("channel", None)
     used_run_id = None
     if interface == "udp_multicast" and channel is None:
@@ -278,6 +285,15 @@ def resolve_bus_config(interface: str | None = None, channel: Any = None, *, run
     A channel given without any interface that is a multicast address means `udp_multicast`;
     any other channel given without an interface is taken as a SocketCAN channel.
     """
+    try:
+        return _resolve(interface, channel, run_id=run_id, context=context, config_path=config_path, **kwargs)
+    except can.CanInterfaceNotImplementedError as exc:  # python-can's config named an interface it lacks
+        raise BusUnavailable(f"CAN bus: {exc} (from -i/--interface, CAN_INTERFACE, CAN_CONFIG or ~/can.conf; "
+                             f"python-can knows {', '.join(sorted(can.VALID_INTERFACES))})") from None
+
+
+def _resolve(interface: str | None, channel: Any, *, run_id: str | None, context: str | None,
+             config_path: str | None, **kwargs: Any) -> BusConfig:
     run_id = run_id or os.environ.get(RUN_ID_ENV) or DEFAULT_RUN_ID
     given = {k: v for k, v in {"interface": interface, "channel": channel, **kwargs}.items() if v is not None}
 
@@ -349,6 +365,15 @@ def open_bus(config: BusConfig, *, receive_own: bool = False, node: str | None =
     except (can.CanError, OSError, ValueError) as exc:
         who = f" for {node}" if node else ""
         raise can.CanInitializationError(f"could not open {config.describe()}{who}: {exc}") from exc
+
+
+def probe_bus(config: BusConfig, node: str = "BENCH") -> None:
+    """Open the bus and close it again: BusUnavailable (one line) if it cannot be opened, so that a
+    run says so before it starts its emulator and capture processes."""
+    try:
+        open_bus(config, node=node).shutdown()
+    except can.CanError as exc:
+        raise BusUnavailable(str(exc)) from None
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m bench bus") -> int:

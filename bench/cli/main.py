@@ -14,6 +14,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import can
+
 from selector.config_checks import ConfigError
 from selector.opendrive import OpenDriveError
 from selector.route import RoutingError
@@ -22,7 +24,7 @@ from nets.weights import WeightsError
 from track_tiles.layout import LayoutError
 
 from bench.bus.capture import OnCaptureLoss
-from bench.bus.selection import add_bus_arguments
+from bench.bus.selection import add_bus_arguments, probe_bus
 from bench.drive.config import Clock, EcuKind, Figures, PilotKind, RunConfig, build_config
 from bench.output import OutputError, check_writable, writing
 
@@ -184,7 +186,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     several = len(plan) > 1
     check_writable(out)  # a read-only or full folder: one line, exit 2, before any process starts
     from bench.drive.metrics import EventKind
-    from bench.drive.run import RunInterrupted, RunOutputError, drive_configured, format_route, prepare  # PyBullet here
+    from bench.drive.run import (RunInterrupted, RunOutputError, drive_configured, format_route, prepare,  # PyBullet
+                                 run_bus_config)
+    if base.ecu is not EcuKind.INPROCESS:
+        probe_bus(run_bus_config(base))  # a bus that does not open: one line, before anything is written
 
     first = prepare(plan[0][1][0])
     print(f"layout   {first.layout.name}: {first.layout.cols} x {first.layout.rows} mats ({first.layout.source})")
@@ -447,11 +452,14 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in DELEGATED:  # a tool with its own command line (options of its own)
         tool = importlib.import_module(DELEGATED[argv[0]][0])
-        return tool.main(argv[1:], prog=f"python -m bench {argv[0]}")
-    args = build_parser().parse_args(argv)
+        command = lambda: tool.main(argv[1:], prog=f"python -m bench {argv[0]}")  # noqa: E731
+    else:
+        args = build_parser().parse_args(argv)
+        command = lambda: args.func(args)  # noqa: E731
     try:
-        return args.func(args)
-    except (ConfigError, LayoutError, OpenDriveError, RoutingError, WeightsError, OutputError) as exc:
+        return command()
+    except (ConfigError, LayoutError, OpenDriveError, RoutingError, WeightsError, OutputError,
+            can.CanInitializationError) as exc:  # the last: a bus that does not open, in any tool
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -26,7 +26,7 @@ from typing import Any
 
 import yaml
 
-from selector.config_checks import ConfigError, check_numbers, finite_number
+from selector.config_checks import ConfigError, check_numbers, finite_number, read_config_text, yaml_error_line
 from selector.route_planner import TURN_MAX_RADIUS_RANGE
 from selector.selector_config import CoefficientMode, Strategy
 from track_tiles.render import PX_PER_M_RANGE
@@ -245,13 +245,11 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
     values: dict[str, Any] = {}
     if file is not None:
         source = str(file)
+        text = read_config_text(file)
         try:
-            text = Path(file).read_text()
             data = yaml.safe_load(text)
-        except OSError as exc:
-            raise ConfigError(f"{source}: cannot read: {exc.strerror}") from None
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{source}: not valid YAML/JSON: {exc}") from None
+            raise ConfigError(yaml_error_line(source, exc)) from None
         if not isinstance(data, dict):
             raise ConfigError(f"{source}: a config file is a mapping of keys to values")
         lines = _key_lines(text)

@@ -24,7 +24,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from selector.config_checks import ConfigError, check_numbers, finite_number, interval
+from selector.config_checks import ConfigError, check_numbers, finite_number, interval, read_config_text, yaml_error_line
 
 from bench.ecu.low_level import ActuatorLimits
 
@@ -225,11 +225,7 @@ def load_regime(name_or_path: str | Path) -> Regime:
 def read_regimes(path: str | Path) -> dict[str, Regime]:
     """Every regime of a file of regimes.yaml's form: a mapping of names to regimes."""
     source = str(path)
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read: {exc.strerror}") from None
-    return dict(_parse_regimes(source, text))
+    return dict(_parse_regimes(source, read_config_text(path)))
 
 
 @functools.lru_cache(maxsize=64)
@@ -240,7 +236,7 @@ def _parse_regimes(source: str, text: str) -> tuple[tuple[str, Regime], ...]:
         data = yaml.safe_load(text)
         root = yaml.compose(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{source}: not valid YAML: {' '.join(str(exc).split())}") from None
+        raise ConfigError(yaml_error_line(source, exc)) from None
     if not isinstance(data, dict) or not data:
         raise ConfigError(f"{source}: a regimes file is a mapping of regime names to their settings")
     lines = _key_lines(root)

@@ -44,7 +44,7 @@ from tqdm import tqdm
 from selector.config_checks import ConfigError, finite_number
 from selector.selector_config import Strategy
 from track_tiles.generator import HOLDOUT_SEED_BASE, random_layout, route_pose_yaml  # seeds >= it: never trained on
-from track_tiles.layout import Layout, load_layout
+from track_tiles.layout import Layout, LayoutError, load_layout
 from track_tiles.network import build_network
 
 from bench.arguments import OneLineErrorParser
@@ -82,9 +82,26 @@ def ablation_arms(train_turn_distance: float, sweep: Sequence[float] = (0.5, 0.7
 
 def _base_layout(spec: str) -> Layout:
     if spec.startswith("random:"):
-        seed = int(spec.split(":", 1)[1])
-        return random_layout(seed)
-    return load_layout(spec)
+        seed = spec.split(":", 1)[1]
+        if not seed.isdigit():
+            raise ConfigError(f"--layouts: {spec}: SEED must be a whole number >= 0 (>= {HOLDOUT_SEED_BASE}: "
+                              "held out from training)")
+        return random_layout(int(seed))
+    try:
+        return load_layout(spec)
+    except LayoutError as exc:
+        raise ConfigError(f"--layouts: {' '.join(str(exc).split())}") from None
+
+
+def check_layouts(text: str | None, default: Sequence[str]) -> list[str]:
+    """The layout specs of `--layouts` (the default when not given), each loaded once: a name, file
+    or seed that is not a layout is one line before any run starts."""
+    layouts = [s.strip() for s in (text if text is not None else ",".join(default)).split(",") if s.strip()]
+    if not layouts:
+        raise ConfigError("--layouts: give at least one layout (shipped name, file, random:SEED; LAYOUT@ROUTE)")
+    for spec in layouts:
+        _base_layout(spec.partition("@")[0])
+    return layouts
 
 
 def campaign_layout(spec: str, n_routes: int, seed: int, min_mats: int = 6) -> str:
@@ -395,7 +412,8 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
                    help="with --ablations: the selector's Turn Distance as multiples of the training value "
                         "(default 0.5,0.75,1.5,2.0)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 2,
-                   help="parallel runs (default: cores; 0: one after the other in this process)")
+                   help="parallel runs (default: cores; 0: one after the other in this process; at most 4 per "
+                        "core)")
     p.add_argument("--seed", type=int, default=0, help="seed of the routes (default 0)")
     p.add_argument("--engine", choices=("local", "ray"), default="local",
                    help="local (default): worker processes of this machine; ray: every run a task on an existing "
@@ -426,6 +444,28 @@ def base_settings(args: argparse.Namespace) -> dict:
     return {k: v for k, v in base.items() if v is not None}
 
 
+MAX_WORKERS = max(8, 4 * (os.cpu_count() or 2))  # parallel runs; each a PyBullet process (and two on a bus)
+MAX_ROUTES = 10000  # seeded routes per layout
+
+
+def check_campaign_args(args: argparse.Namespace) -> list[str]:
+    """The strategies of the command line, after the checks every campaign and map share; a
+    ConfigError naming the flag and what is wrong with it."""
+    strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
+    bad = [s for s in strategies if s not in set(Strategy)]
+    if bad or not strategies:
+        raise ConfigError(f"--strategies: {'unknown ' + ', '.join(bad) if bad else 'none given'} "
+                          f"(known: {', '.join(Strategy)})")
+    if args.routes is not None and not 1 <= args.routes <= MAX_ROUTES:
+        raise ConfigError(f"--routes must be 1..{MAX_ROUTES}, got {args.routes}")
+    if not 0 <= args.workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers must be 0..{MAX_WORKERS} (4 per core here; 0: in this process), "
+                          f"got {args.workers}")
+    if not args.regime_map:  # the map checks its own defaults (DEFAULT_LAYOUTS)
+        args.layouts = ",".join(check_layouts(args.layouts, CAMPAIGN_LAYOUTS))
+    return strategies
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["compare"]:
@@ -433,10 +473,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
 
         return compare(argv[1:], prog=f"{prog} compare")
     args = build_parser(prog).parse_args(argv)
-    strategies = [s for s in args.strategies.split(",") if s]
-    bad = [s for s in strategies if s not in set(Strategy)]
-    if bad or not strategies or (args.routes is not None and args.routes < 1) or args.workers < 0:
-        print(f"eval: strategies must be among {', '.join(Strategy)}; --routes >= 1, --workers >= 0", file=sys.stderr)
+    try:
+        strategies = check_campaign_args(args)
+    except ConfigError as exc:
+        print(f"eval: {exc}", file=sys.stderr)
         return 2
     if args.regime_map:
         from bench.evaluation.regime_map import main_from_args
@@ -452,6 +492,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
         print(f"eval: {exc}", file=sys.stderr)
         return 2
     arms = default_arms(strategies)
+    try:
+        from nets.weights import WeightsError, read_manifest
+
+        read_manifest(weights_folder(base))  # weights that are not there: one line, not an error in every run
+    except WeightsError as exc:
+        print(f"eval: {exc}", file=sys.stderr)
+        return 2
     if args.ablations:
         from nets.weights import WeightsError, read_manifest  # the training Turn Distance is the sweep's centre
 
@@ -465,7 +512,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
     except OutputError as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
-    layouts = [s for s in (args.layouts or ",".join(CAMPAIGN_LAYOUTS)).split(",") if s]
+    layouts = args.layouts.split(",")
     n = len(layouts) * args.routes * len(arms)
     from bench.evaluation.engines import EngineError, make_engine
 

@@ -33,7 +33,7 @@ from selector.config_checks import ConfigError
 from selector.selector_config import Strategy, transition_distance
 from track_tiles.generator import HOLDOUT_SEED_BASE
 
-from bench.evaluation.campaign import (Arm, base_settings, check_flags, check_settings, mean, numbers, plan_tasks, rates,
+from bench.evaluation.campaign import (Arm, base_settings, check_flags, check_layouts, check_settings, mean, numbers, plan_tasks, rates,
                                        report_errors, run_tasks, truthy)
 from bench.drive.regime import load_regime
 from bench.output import OutputError, check_writable
@@ -233,11 +233,11 @@ def main_from_args(args: argparse.Namespace, strategies: list[str]) -> int:
         check_flags(base)
         for arm in grid_arms(presets, braking, tds, strategies[:1]):
             check_settings({**base, **arm.settings, "strategy": arm.strategy})
+        layouts = check_layouts(args.layouts, DEFAULT_LAYOUTS)
         check_writable(out)  # before any worker starts
     except (ConfigError, OutputError) as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
-    layouts = [s for s in (args.layouts or ",".join(DEFAULT_LAYOUTS)).split(",") if s]
     grid = {"presets": presets, "braking": braking, "turn_distances": tds, "strategies": strategies,
             "layouts": layouts, "routes": args.routes or DEFAULT_ROUTES}
     cells = len(presets) * len(braking) * len(tds) * len(strategies)

@@ -21,9 +21,9 @@ import can
 import can.util
 import pytest
 
-from bench.bus.selection import (DEFAULT_SOCKETCAN_CHANNEL, PORT_BASE, PORT_SPAN, RUN_ID_ENV, BusConfig,
+from bench.bus.selection import (DEFAULT_SOCKETCAN_CHANNEL, BusUnavailable, PORT_BASE, PORT_SPAN, RUN_ID_ENV, BusConfig,
                                  add_bus_arguments, config_from_args, host_local_channel, multicast_scope,
-                                 new_run_id, open_bus, resolve_bus_config, socketcan_available)
+                                 new_run_id, open_bus, probe_bus, resolve_bus_config, socketcan_available)
 from bench.bus.host_local import HostLocalUdpMulticastBus
 
 REPO = Path(__file__).resolve().parents[2]
@@ -210,6 +210,37 @@ def test_open_bus_error_names_the_bus():
     assert not ok
     with pytest.raises(can.CanInitializationError, match="socketcan vcan-no-such"):
         open_bus(BusConfig("socketcan", "vcan-no-such"))
+
+
+def test_an_interface_python_can_lacks_is_one_line_from_the_environment_too(monkeypatch):
+    monkeypatch.setenv("CAN_INTERFACE", "bogus")
+    with pytest.raises(BusUnavailable, match=r"^CAN bus: Unknown interface type \"bogus\" \(from -i/--interface, "
+                                             r"CAN_INTERFACE.*python-can knows .*udp_multicast"):
+        resolve_bus_config()
+
+
+def test_probe_bus_turns_a_bus_that_does_not_open_into_one_line():
+    with pytest.raises(BusUnavailable, match=r"^could not open socketcan vcan-no-such for BENCH: "):
+        probe_bus(BusConfig("socketcan", "vcan-no-such"))
+    probe_bus(udp_config())  # one that opens: opened and closed, nothing raised
+
+
+@pytest.mark.parametrize("argv, env", [
+    (["run", "--layout", "loop", "--strategy", "basic", "-i", "socketcan", "-c", "vcan-no-such"], {}),
+    (["run", "--layout", "loop", "--strategy", "basic"], {"CAN_INTERFACE": "bogus"}),
+    (["bus"], {"CAN_INTERFACE": "bogus"}),
+    (["command-centre", "--goal", "1,1", "-i", "socketcan", "-c", "vcan-no-such"], {}),
+])
+def test_a_bus_that_cannot_be_used_is_one_line_and_exit_2_before_anything_is_written(tmp_path, argv, env):
+    out = tmp_path / "out"
+    run = subprocess.run([sys.executable, "-m", "bench", *argv, *(["--out", str(out)] if argv[0] == "run" else [])],
+                         cwd=REPO, capture_output=True, text=True, timeout=120,
+                         env={k: v for k, v in os.environ.items() if k not in CAN_ENV} | env)
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr
+    errors = [line for line in run.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and ("vcan-no-such" in errors[0] or "bogus" in errors[0]), run.stderr
+    assert not out.exists() or not any(out.rglob("*"))  # no map, no route: nothing started
 
 
 # ------------------------------------------------------------------------------------------

@@ -184,3 +184,19 @@ def test_train_cli_refuses_zero_epochs(tmp_path):
 ])
 def test_the_other_command_lines_refuse_nan_and_inf_in_one_line(module, args, expected):
     assert _one_line_error(args, module=module) == expected
+
+
+@pytest.mark.parametrize("content, says", [
+    (b"\x00\xff\xfe binary \x80", r":1: not a text file \(byte 1 is not UTF-8\)"),
+    (b"grip: 0.5\n\nturn_speed: [1\n", r":4: not valid YAML: expected ',' or '\]'"),
+])
+def test_a_config_or_regime_file_that_is_not_text_or_not_yaml_is_one_line(tmp_path, content, says):
+    """Not a UnicodeDecodeError traceback, not an 8-line parser report: file:line and the problem."""
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(content)
+    for load in (build_config, load_regime):
+        with pytest.raises(ConfigError, match=f"^{path}{says}") as info:
+            load(str(path))
+        assert "\n" not in str(info.value)
+    with pytest.raises(ConfigError, match=f"^{tmp_path}: is a folder, not a file$"):
+        build_config(str(tmp_path))

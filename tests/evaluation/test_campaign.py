@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import csv
+import subprocess
+import sys
+from pathlib import Path
 import json
 
 import pytest
@@ -11,6 +14,8 @@ from bench.evaluation.campaign import (Arm, ablation_arms, campaign_layout, form
                                        run_campaign, summarise_results, wilson)
 from selector.config_checks import ConfigError
 from track_tiles.layout import parse_layout
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize("spec", ["paper", "city", "random:10001"])
@@ -88,3 +93,23 @@ def test_tiny_campaign_through_worker_processes(tmp_path):
     overall = [g for g in table["groups"] if g["layout"] == "all"][0]
     assert overall["success"] == 2 and overall["clean"] <= 2 and len(overall["clean_ci95"]) == 2
     assert (tmp_path / "runs" / "loop" / "r0" / "expert" / "series.csv").is_file()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--layouts", "random:abc"], "--layouts: random:abc: SEED must be a whole number >= 0"),
+    (["--layouts", "nosuch"], "--layouts: nosuch: no such layout file, and no shipped layout of that name"),
+    (["--layouts", ""], "--layouts: give at least one layout"),
+    (["--routes", "0"], "--routes must be 1..10000, got 0"),
+    (["--workers", "-1"], "--workers must be 0.."),
+    (["--workers", "1000000"], "--workers must be 0.."),
+    (["--strategies", "foo"], "--strategies: unknown foo"),
+    (["--strategies", ""], "--strategies: none given"),
+    (["--weights", "/nonexistent-weights"], "/nonexistent-weights/manifest.json: manifest missing"),
+])
+def test_each_bad_flag_is_one_line_naming_it_and_exit_2_before_any_run(tmp_path, args, says):
+    """Not one line for all of them, not a traceback, not a campaign of errored runs (the weights)."""
+    done = subprocess.run([sys.executable, "-m", "bench", "eval", "--out", str(tmp_path / "c"), "--ecu", "inprocess",
+                           *args], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert done.returncode == 2, done
+    assert done.stderr.strip().splitlines() == [done.stderr.strip()] and says in done.stderr, done.stderr
+    assert not (tmp_path / "c" / "runs").exists()

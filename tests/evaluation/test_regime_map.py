@@ -92,7 +92,9 @@ def test_grid_arms_set_the_three_knobs():
     (["--turn-distances", "0.3,x"], "--turn-distances must be a comma-separated list of numbers"),
     (["--ablations"], "--regime-map takes its regimes from --presets and has no --ablations"),
     (["--replot"], "holds no regime map to redraw"),
-    (["--strategies", "basic,fast"], "strategies must be among"),
+    (["--strategies", "basic,fast"], "--strategies: unknown fast (known: basic,"),
+    (["--layouts", "nosuch"], "--layouts: nosuch: no such layout file"),
+    (["--workers", "100000"], "--workers must be 0.."),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, says):
     done = subprocess.run([sys.executable, "-m", "bench", "eval", "--regime-map", "--out", str(tmp_path / "map"),

@@ -404,7 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--preset", action="append", metavar="NAME=DIR[,DIR...]",
                    help="a preset of the combined report: its name and its run folders, or one folder holding "
                         "them (OUT/<preset>/ of `run --regime a,b`); repeat for each preset")
-    r.add_argument("-o", "--output", type=Path, required=True, help="report.html to write")
+    r.add_argument("-o", "--output", required=True, help="report.html to write (its figures go beside it, in "
+                                                          "report_figures/)")
     r.set_defaults(func=_cmd_report)
     for name, (_, text) in DELEGATED.items():  # listed here, parsed by their own command lines (main)
         sub.add_parser(name, add_help=False, help=f"{text}; `python -m bench {name} --help`")
@@ -438,6 +439,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if bool(args.runs) == bool(args.preset):
         raise ConfigError("report: give run folders (one preset) or --preset NAME=DIR,... (several), not both")
     presets = _report_presets(args.preset) if args.preset else None
+    if not args.output.strip() or Path(args.output).is_dir():
+        raise ConfigError(f"-o/--output: give the report's file (e.g. OUT/report.html), not "
+                          f"{'a folder' if args.output.strip() else 'an empty path'}: {args.output!r}")
+    args.output = Path(args.output)
+    check_writable(args.output.parent)  # before any figure is drawn beside it
     try:
         with writing(args.output):
             path = write_combined_report(presets, args.output) if presets else write_report(args.runs, args.output)

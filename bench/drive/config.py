@@ -145,6 +145,8 @@ class RunConfig:
             if isinstance(default, enum.Enum):
                 object.__setattr__(self, f.name, _choice(f.name, getattr(self, f.name), type(default)))
         check_numbers(self, RUN_RANGES)
+        if not str(self.out).strip():
+            raise ConfigError("out: give a folder (an empty path would write the run into the current folder)")
         if not isinstance(self.bus_kwargs, dict) or not all(isinstance(k, str) for k in self.bus_kwargs):
             raise ConfigError(f"bus_kwargs must be a mapping of option names to values, got {self.bus_kwargs!r}")
         if self.camera_backend not in ("tiny", "homography"):
@@ -260,7 +262,19 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
             if key not in known:
                 raise ConfigError(f"{where}: unknown key `{key}` (known: {', '.join(sorted(known))})")
             values[key] = _typed(key, value, getattr(defaults, key), where)
+            _not_zero(key, values[key], where)
     for key, value in overrides.items():
         if value is not None:
             values[key] = _typed(key, value, getattr(defaults, key), "command line")
+            _not_zero(key, values[key], "command line")
     return RunConfig(**values)
+
+
+REGIME_KNOBS = ("ecu_max_decel", "ecu_max_accel", "grip", "turn_distance")  # 0 in RunConfig: the regime's value
+
+
+def _not_zero(key: str, value: Any, where: str) -> None:
+    """A regime knob given as 0 would silently mean "the regime's" (RunConfig's marker): refused."""
+    if key in REGIME_KNOBS and value == 0:
+        name = "--" + key.replace("_", "-") if where == "command line" else key
+        raise ConfigError(f"{where}: {name} must be > 0 (leave it out for the regime's value)")

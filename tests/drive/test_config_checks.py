@@ -200,3 +200,24 @@ def test_a_config_or_regime_file_that_is_not_text_or_not_yaml_is_one_line(tmp_pa
         assert "\n" not in str(info.value)
     with pytest.raises(ConfigError, match=f"^{tmp_path}: is a folder, not a file$"):
         build_config(str(tmp_path))
+
+
+@pytest.mark.parametrize("key", ["ecu_max_decel", "ecu_max_accel", "grip", "turn_distance"])
+def test_a_regime_knob_given_as_zero_is_refused_not_taken_as_the_regimes_value(tmp_path, key):
+    """0 is RunConfig's marker for "the regime's value": `--grip 0` ran with the regime's grip
+    and wrote grip 0.8 into config.json without a word."""
+    flag = "--" + key.replace("_", "-")
+    with pytest.raises(ConfigError, match=rf"^command line: {flag} must be > 0 \(leave it out"):
+        build_config(**{key: 0.0})
+    path = tmp_path / "run.yaml"
+    path.write_text(f"layout: loop\n{key}: 0\n")
+    with pytest.raises(ConfigError, match=rf"^{path}:2: {key} must be > 0"):
+        build_config(path)
+    assert build_config(**{key: 0.5}).__getattribute__(key) == 0.5
+
+
+@pytest.mark.parametrize("out", ["", "  "])
+def test_an_empty_run_folder_is_refused(out):
+    # '' wrote the run's files into the current folder
+    with pytest.raises(ConfigError, match="^out: give a folder"):
+        build_config(out=out)

@@ -223,3 +223,21 @@ def test_bad_report_arguments_are_one_line_and_exit_2(tmp_path, args, says):
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
     assert says in lines[0], lines
+
+
+@pytest.mark.parametrize("output, says", [
+    ("", "not an empty path"),
+    ("{tmp}", "not a folder"),
+    ("{tmp}/a-file/report.html", "a-file"),  # its folder cannot be made: a file is in the way
+])
+def test_a_report_output_that_is_not_a_writable_file_is_one_line_and_writes_nothing(tmp_path, capsys, output,
+                                                                                     says, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # where an empty -o would have drawn them
+    # an empty -o drew every figure into the current folder before failing; a folder failed after the figures
+    run = _run(tmp_path / "runs" / "basic", "basic", True, [0.5, 1.0], [1.0, 1.0], ["FOLLOW_LANE"] * 2)
+    (tmp_path / "a-file").write_text("x")
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    assert main(["report", str(run), "-o", output.format(tmp=tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before

@@ -73,6 +73,7 @@ from .record_episodes import (EpisodeSpec, SourceResult, SourceTask, expert_labe
                               pulse_value, record_source, run_episode)
 from .record_sources import Source, build_source, load_source_layout, source_identity
 from bench.arguments import OneLineErrorParser
+from bench.output import OutputError, check_writable
 from selector.config_checks import ConfigError
 
 from .regime import load_regime
@@ -81,6 +82,9 @@ __all__ = ["BEHAVIORS", "CONTROL_HZ", "HOLDOUT_SEED_BASE", "LOOKAHEAD", "MAX_SOU
            "EpisodeSpec", "NoiseConfig", "RecordConfig", "RecordSummary", "Source", "SourceResult", "SourceTask",
            "build_source", "dataset_meta", "expert_label", "load_source_layout", "main", "plan_episodes",
            "plant_config", "pulse_value", "record", "record_source", "run_episode", "source_identity"]
+
+
+MAX_WORKERS = 64  # a typo such as 100000 would otherwise fork that many processes
 
 
 def _ignore_sigint() -> None:
@@ -225,16 +229,24 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
     ap.add_argument("--out", default="build/data/robust", help="output root (default: %(default)s)")
     ap.add_argument("--frames-per-behavior", type=int, default=RecordConfig.frames_per_behavior, metavar="N",
                     help="frames to record for each behaviour (default: %(default)s)")
-    ap.add_argument("--seed", type=int, default=0, metavar="S", help="master seed (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=0, metavar="S",
+                    help="master seed, a non-negative integer (default: %(default)s)")
     ap.add_argument("--behaviors", default=",".join(BEHAVIOR_FOLDERS), metavar="B,B",
                     help="comma-separated behaviours to record (default: all four)")
-    ap.add_argument("--workers", type=int, default=2, metavar="W", help="worker processes (default: %(default)s)")
+    ap.add_argument("--workers", type=int, default=2, metavar="W",
+                    help=f"worker processes, 1..{MAX_WORKERS} (default: %(default)s)")
     ap.add_argument("--randomise", action="store_true",
                     help="domain randomisation of the plant (light, camera height and pitch, ground tint)")
     ap.add_argument("--backend", default="homography", choices=("homography", "tiny"),
                     help="camera renderer (default: %(default)s; pixel-identical on the ground, 4.6x faster)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
+    if args.seed < 0:  # numpy's seeding would only refuse it inside a worker, as a traceback
+        print(f"error: --seed must be a non-negative integer, got {args.seed}", file=sys.stderr)
+        return 2
+    if not 1 <= args.workers <= MAX_WORKERS:
+        print(f"error: --workers must be in 1..{MAX_WORKERS}, got {args.workers}", file=sys.stderr)
+        return 2
     try:
         regime = load_regime(args.regime)
     except ConfigError as exc:  # a regime file's own errors name its file, line and key
@@ -247,8 +259,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if args.workers < 1:
-        print("error: --workers must be >= 1", file=sys.stderr)
+    try:
+        check_writable(args.out)  # before any worker starts: a file or read-only folder as --out
+    except OutputError as exc:
+        print(f"error: --out: {exc}", file=sys.stderr)
         return 2
     print(f"recording {', '.join(cfg.behaviors)} in regime {cfg.regime.name} ({cfg.regime.speed_label} speed labels): "
           f"{cfg.frames_per_behavior} frames each, seed {cfg.seed}, "

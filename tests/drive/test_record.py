@@ -275,3 +275,21 @@ def test_the_cli_names_a_bad_regime(tmp_path):
     lines = [line for line in proc.stderr.splitlines() if line.strip() and not line.startswith("pybullet build")]
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
     assert lines[0].startswith(f"error: --regime: {bad}:") and "bad.grip must be a finite number in (0, 2]" in lines[0]
+
+
+@pytest.mark.parametrize("flags, named", [
+    (["--seed", "-1"], "error: --seed must be a non-negative integer, got -1"),
+    (["--workers", "100000"], "error: --workers must be in 1..64, got 100000"),
+    (["--workers", "0"], "error: --workers must be in 1..64, got 0"),
+])
+def test_the_cli_names_a_bad_seed_or_worker_count(flags, named, capsys):
+    # --behaviors stop: without the checks the call still ends at once (no recording, no 100000 forks)
+    assert rec.main([*flags, "--behaviors", "stop", "--no-progress"]) == 2
+    assert capsys.readouterr().err.splitlines() == [named]
+
+
+def test_the_cli_names_an_out_that_is_a_file(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.touch()
+    assert rec.main(["--out", str(afile), "--frames-per-behavior", "1", "--workers", "1", "--no-progress"]) == 2
+    assert capsys.readouterr().err.splitlines() == [f"error: --out: cannot write to {afile}: File exists"]

@@ -39,6 +39,7 @@ from nets.weights import WeightsError, read_manifest
 
 from bench.arguments import OneLineErrorParser
 from bench.drive.pilot import PilotBase
+from bench.output import OutputError, check_writable
 
 NETWORKS = (Behavior.FOLLOW_LANE, Behavior.TURN_LEFT, Behavior.TURN_RIGHT, Behavior.CROSS_CROSSING)
 MIN_HANDOVER_S = 1.0  # m of route before a window: the expert reaches the window's speed by then
@@ -201,6 +202,11 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench closed-loop
             read_manifest(args.weights)
         except WeightsError as exc:
             problem = str(exc)
+    if problem is None and args.out is not None:
+        try:
+            check_writable(args.out)  # a file as --out was a NotADirectoryError after the first layout
+        except OutputError as exc:
+            problem = f"--out: {exc}"
     if problem:  # one line, as every bad input of the project
         print(f"{ap.prog}: error: {problem}", file=sys.stderr)
         return 2

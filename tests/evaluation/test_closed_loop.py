@@ -62,3 +62,13 @@ def test_every_option_has_help():
     options = {a.option_strings[-1]: a.help for a in build_parser()._actions}
     assert {"--weights", "--trials", "--seed", "--behaviors", "--out"} <= set(options)
     assert all(options.values()), [flag for flag, text in options.items() if not text]
+
+
+def test_cli_names_an_out_that_is_a_file(tmp_path):
+    afile = tmp_path / "afile"
+    afile.touch()
+    proc = subprocess.run([sys.executable, "-m", "bench", "closed-loop", "--out", str(afile), "--trials", "1"],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"python -m bench closed-loop: error: --out: cannot write to {afile}: File exists"], proc.stderr

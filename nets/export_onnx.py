@@ -37,6 +37,7 @@ import torch
 
 from selector.behaviors import Behavior
 
+from .dataset import DatasetError, load_dataset, read_meta
 from .inference import DEFAULT_WEIGHTS, BehaviorNetworks
 from .model import NETWORK_BEHAVIORS, BehaviorNet, network_behavior
 from .stacked import GroupedStackedNets
@@ -197,11 +198,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)  # a file as --out: one line here, not FileExistsError below
+        if args.check and args.data:  # every behaviour's folder before the first export is written
+            for b in nets.behaviors:
+                read_meta(Path(args.data) / NETWORK_BEHAVIORS[b])
+        _export(nets, out, args)
+    except DatasetError as exc:
+        print(f"error: --data: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: --out: cannot write to {exc.filename or out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _export(nets: BehaviorNetworks, out: Path, args: argparse.Namespace) -> None:
+    """main's exports (and checks) of `nets` into `out`."""
     rng = np.random.default_rng(0)
     images = rng.integers(0, 256, (16, 60, 80, 3), dtype=np.uint8)
     speeds = rng.uniform(0, 2.5, 16)
-    from .dataset import load_dataset
-
     for b in nets.behaviors:
         net = nets.module(b)
         path = export_behavior(nets, b, out / f"{NETWORK_BEHAVIORS[b]}.onnx")
@@ -225,7 +241,6 @@ def main(argv: list[str] | None = None) -> int:
             got = sess.run(None, {"image": x.numpy(), "speed": s.numpy()})[0]
             line += f"  max |ort - torch| {float(np.abs(got - ref).max()):.2e}"
         print(line)
-    return 0
 
 
 if __name__ == "__main__":

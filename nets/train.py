@@ -389,11 +389,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="behaviours to train (default: all four)")
     ap.add_argument("--epochs", type=int, default=TrainConfig.max_epochs, help="maximum epochs (default %(default)s)")
     ap.add_argument("--patience", type=int, default=TrainConfig.patience, help="early-stopping patience (default %(default)s)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="a non-negative integer (default %(default)s)")
     ap.add_argument("--threads", type=int, default=TrainConfig.threads)
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
+    if args.seed < 0:  # numpy refuses it only after the data is loaded, without naming the flag
+        print(f"error: --seed must be a non-negative integer, got {args.seed}", file=sys.stderr)
+        return 2
     try:
         cfg = TrainConfig(max_epochs=args.epochs, patience=args.patience, seed=args.seed, threads=args.threads,
                           augment=not args.no_augment)

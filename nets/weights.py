@@ -41,6 +41,7 @@ from typing import Any, Mapping
 import torch
 
 from selector.behaviors import Behavior
+from selector.config_checks import ConfigError, finite_number
 
 from .model import NETWORK_BEHAVIORS, NetConfig, expected_tensor_shapes, network_behavior
 
@@ -227,6 +228,10 @@ def read_manifest(weights_dir: str | Path) -> dict[str, Any]:
             raise WeightsError(f"{path}: manifest lacks {key!r}")
     if not isinstance(manifest["networks"], dict):
         raise WeightsError(f"{path}: 'networks' must be an object")
+    try:  # here, so that the error names the manifest (the selector's own check cannot)
+        finite_number("turn_distance", manifest["turn_distance"], "(0, 10] m", where=str(path))
+    except ConfigError as exc:
+        raise WeightsError(str(exc)) from None
     return manifest
 
 

@@ -3,9 +3,16 @@ a bad weights manifest: one line naming the flag or file, exit code 2, no traceb
 
 from __future__ import annotations
 
+import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
+
+from nets.inference import DEFAULT_WEIGHTS
+from nets.weights import MANIFEST_NAME, WeightsError, read_manifest
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -32,3 +39,27 @@ def test_export_onnx_names_a_missing_data_folder_before_exporting(tmp_path):
     assert line == f"error: --data: {tmp_path / 'none' / 'follow_lane'}: no such dataset folder"
     assert not list((tmp_path / "o").glob("*.onnx"))
 
+
+def test_train_names_a_negative_seed(tmp_path):
+    assert one_line(run("nets.train", "--seed", "-1", "--data", str(tmp_path), "--out", str(tmp_path / "w"))) == (
+        "error: --seed must be a non-negative integer, got -1")
+
+
+@pytest.fixture
+def nan_weights(tmp_path) -> Path:
+    weights = tmp_path / "weights"
+    shutil.copytree(DEFAULT_WEIGHTS, weights)
+    manifest = json.loads((weights / MANIFEST_NAME).read_text())
+    manifest["turn_distance"] = float("nan")
+    (weights / MANIFEST_NAME).write_text(json.dumps(manifest))  # NaN: Python's json writes it
+    return weights
+
+
+def test_a_manifest_with_a_nan_turn_distance_is_a_weights_error_naming_it(nan_weights):
+    path = nan_weights / MANIFEST_NAME
+    with pytest.raises(WeightsError) as exc:
+        read_manifest(nan_weights)
+    assert str(exc.value) == f"{path}: turn_distance must be a finite number in (0, 10] m, got nan"
+    # every command line that reads weights shows that line (here: the export)
+    assert one_line(run("nets.export_onnx", "--weights", str(nan_weights), "--out", str(nan_weights / "o"))) == (
+        f"error: {path}: turn_distance must be a finite number in (0, 10] m, got nan")

@@ -6,11 +6,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from selector.config_checks import ConfigError, finite_number  # the project's one range check
+from selector.config_checks import ConfigError, finite_number, interval  # the project's one range check
 
 from .asam_qc import QcRunError, QcUnavailable, format_report, run_checker
 from .catalogue import CATALOGUE
-from .generator import random_layout
+from .generator import GRID_RANGE, RECTANGLES_RANGE, random_layout
 from .layout import Layout, LayoutError, load_layout, shipped_layouts
 from .network import build_network
 from .opendrive_export import write_opendrive
@@ -85,7 +85,13 @@ def _cmd_qc(args: argparse.Namespace) -> int:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
-    layout = random_layout(args.seed, rows=args.rows, cols=args.cols, rectangles=args.rectangles)
+    for flag, value, allowed in (("--rows", args.rows, GRID_RANGE), ("--cols", args.cols, GRID_RANGE),
+                                 ("--rectangles", args.rectangles, RECTANGLES_RANGE)):
+        finite_number(flag, value, interval(allowed, integer=True))
+    try:
+        layout = random_layout(args.seed, rows=args.rows, cols=args.cols, rectangles=args.rectangles)
+    except RuntimeError as exc:  # no layout found within the generator's attempts
+        raise ConfigError(str(exc)) from None
     text = layout.grid_text
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
@@ -138,9 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("generate", help="a seeded random valid layout as YAML (stdout, or -o FILE)")
     s.add_argument("--seed", type=int, required=True)
-    s.add_argument("--rows", type=int, default=8, help="grid rows before cropping (default 8)")
-    s.add_argument("--cols", type=int, default=10, help="grid columns before cropping (default 10)")
-    s.add_argument("--rectangles", type=int, default=3, help="rectangle outlines to overlay (default 3)")
+    s.add_argument("--rows", type=int, default=8, help=f"grid rows before cropping, {GRID_RANGE} (default 8)")
+    s.add_argument("--cols", type=int, default=10, help=f"grid columns before cropping, {GRID_RANGE} (default 10)")
+    s.add_argument("--rectangles", type=int, default=3,
+                   help=f"rectangle outlines to overlay, {RECTANGLES_RANGE} (default 3)")
     s.add_argument("-o", "--output", help="YAML file to write")
     s.set_defaults(func=_cmd_generate)
     return p

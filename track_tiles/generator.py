@@ -21,6 +21,8 @@ from .network import DirectedLane, RoadNetwork, build_network
 
 Cell = tuple[int, int]
 
+GRID_RANGE = "[3, 64]"  # rows and cols: a rectangle outline is at least 3 mats; 100000 would never end
+RECTANGLES_RANGE = "[1, 24]"  # more may search for minutes and then find no layout
 HOLDOUT_SEED_BASE = 10000  # seeds >= this are reserved for evaluation: bench/drive/record.py never records from them
 
 

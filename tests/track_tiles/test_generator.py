@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import pytest
+
+from track_tiles.__main__ import main
 from track_tiles.generator import random_layout
 from track_tiles.layout import parse_layout
 from track_tiles.network import build_network
@@ -31,3 +34,22 @@ def test_seeds_give_varied_valid_layouts():
 def test_size_parameters_are_honoured():
     layout = random_layout(3, rows=6, cols=6, rectangles=2)
     assert layout.rows <= 6 and layout.cols <= 6
+
+
+@pytest.mark.parametrize("flags, line", [
+    (["--rows", "0"], "error: --rows must be an integer in [3, 64], got 0"),
+    (["--rows", "1", "--cols", "1"], "error: --rows must be an integer in [3, 64], got 1"),
+    (["--cols", "2"], "error: --cols must be an integer in [3, 64], got 2"),
+    (["--rectangles", "0"], "error: --rectangles must be an integer in [1, 24], got 0"),
+    # --rectangles 0 too: without the bound the call fails at once rather than hanging
+    (["--rows", "100000", "--cols", "100000", "--rectangles", "0"],
+     "error: --rows must be an integer in [3, 64], got 100000"),
+])
+def test_generate_names_a_bad_size_in_one_line(flags, line, capsys):
+    assert main(["generate", "--seed", "1", *flags]) == 2
+    assert capsys.readouterr().err.splitlines() == [line]
+
+
+def test_generate_accepts_the_bounds(capsys):
+    assert main(["generate", "--seed", "1", "--rows", "3", "--cols", "64", "--rectangles", "24"]) == 0
+    assert "tiles:" in capsys.readouterr().out

@@ -191,10 +191,23 @@ def load_layout(path: str | FsPath) -> Layout:
             raise LayoutError(str(path), [Problem(f"no such layout file, and no shipped layout of that name (shipped: {names})")])
         p = shipped
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError:  # a binary or non-UTF-8 file: name it and the line, not a traceback
+        raise LayoutError(_display_path(p), [_not_utf8(p.read_bytes())]) from None
     except OSError as exc:
         raise LayoutError(str(path), [Problem(f"cannot read: {exc.strerror}")]) from None
     return parse_layout(text, source=_display_path(p))
+
+
+def _not_utf8(data: bytes) -> Problem:
+    """The first byte of `data` that is not UTF-8: its line and offset."""
+    try:
+        data.decode("utf-8")
+        start = 0
+    except UnicodeDecodeError as exc:
+        start = exc.start
+    return Problem(f"not UTF-8 text (byte 0x{data[start]:02x} at offset {start}); a layout is a YAML text file",
+                   data.count(b"\n", 0, start) + 1)
 
 
 def _display_path(p: FsPath) -> str:

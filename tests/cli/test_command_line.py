@@ -129,3 +129,10 @@ def test_the_lockstep_benchmarks_tree_before_is_that_commits_files_with_todays_w
         theirs = sorted(p.relative_to(tree / "nets/weights") for p in (tree / "nets/weights").rglob("*") if p.is_file())
         assert ours == theirs
         assert all((tree / "nets/weights" / f).read_bytes() == (REPO / "nets/weights" / f).read_bytes() for f in ours)
+
+
+def test_a_layout_that_is_not_utf8_is_one_line_naming_it(tmp_path):
+    path = tmp_path / "BIN.yaml"
+    path.write_bytes(b"\x80" + bytes(range(256)))  # was a UnicodeDecodeError traceback
+    assert _bad_input("bench", "run", "--layout", str(path), "--out", str(tmp_path / "run")) == (
+        f"error: {path}:1: not UTF-8 text (byte 0x80 at offset 0); a layout is a YAML text file")

@@ -167,3 +167,19 @@ def test_content_hash_ignores_formatting():
     assert a.content_hash == b.content_hash
     c = parse_layout(LOOP.replace("S:90  .    S:90", "S:90  .    S:270"))
     assert c.content_hash != a.content_hash
+
+
+def test_a_file_that_is_not_utf8_is_one_layout_error_naming_file_and_line(tmp_path, capsys):
+    from track_tiles.__main__ import main
+
+    path = tmp_path / "BIN.yaml"
+    path.write_bytes(b"name: bin\ntiles: |\n  S:0 \xd7\xff\x00\n")
+    said = f"{path}:3: not UTF-8 text (byte 0xd7 at offset 25); a layout is a YAML text file"
+    with pytest.raises(LayoutError) as info:
+        load_layout(path)
+    assert str(info.value) == said
+    # every command that loads a layout says that one line (bench run --layout: tests/cli)
+    assert main(["validate", str(path)]) == 2
+    assert capsys.readouterr().err.splitlines() == [said]
+    assert main(["xodr", str(path), "-o", str(tmp_path / "x.xodr")]) == 2
+    assert capsys.readouterr().err.splitlines() == [said] and not (tmp_path / "x.xodr").exists()

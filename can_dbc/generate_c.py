@@ -55,10 +55,13 @@ class GeneratedC:
     sources: tuple[Path, ...]  # the .c files to compile
 
 
+C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
 def _database_name(codec: Codec) -> str:
     name = codec.db.dbc.attributes.get("DBName") if codec.db.dbc else None
     value = str(name.value) if name is not None and name.value else codec.path.stem
-    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", value):
+    if not C_IDENTIFIER.fullmatch(value):
         raise GenerateError(f"database name {value!r} is not a C identifier (give --database-name)")
     return value
 
@@ -115,6 +118,9 @@ def generate(out: str | Path = DEFAULT_OUT, dbc_path: str | Path = DEFAULT_DBC_P
             raise codec.dbc_error(f"message {message}: E2E header at byte {codec.e2e_header_byte(message)}; the C "
                                   "helpers (can_dbc/c/e2e.c) take the CRC in byte 0 and the counter in the low "
                                   "nibble of byte 1", message, signal=f"{message}_CRC")
+    if database_name is not None and not C_IDENTIFIER.fullmatch(database_name):  # it prefixes macros and files
+        raise GenerateError(f"--database-name {database_name!r} is not a C identifier (letters, digits and _, "
+                            "not starting with a digit)")
     name = database_name or _database_name(codec)
     if node is not None and node not in {n.name for n in codec.db.nodes}:
         raise GenerateError(f"no node {node!r} in {codec.path.name} (nodes: "

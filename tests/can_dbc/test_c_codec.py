@@ -388,6 +388,14 @@ def test_bad_input_exits_2(tmp_path, capsys):
     assert "bad.dbc" in err and "NOBODY" in err
 
 
+@pytest.mark.parametrize("name", ["9x", "a b;", "", "x-y"])
+def test_a_database_name_that_is_not_a_c_identifier_is_refused(tmp_path, capsys, name):
+    # 9x wrote C that does not compile (macro names must be identifiers), "a b;" wrote `a b;.h`
+    assert generate_c.main(["--out", str(tmp_path / "o"), "--database-name", name]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"generate_c: --database-name {name!r} is not a C identifier (letters, digits and _, not starting with a digit)"]
+    assert not (tmp_path / "o").exists()
+
 def test_an_e2e_header_the_c_helpers_do_not_take_is_refused(tmp_path):
     """The DBC says where CRC and counter sit; e2e.c takes them in bytes 0 and 1 only: a DBC with
     the header elsewhere (which the Python codec takes) stops `make ecu-c` with one line, exit 2."""

@@ -88,6 +88,24 @@ def yaml_error_line(source: str, exc: Exception) -> str:
     return f"{where}: not valid YAML: {problem}"
 
 
+def duplicate_key(node: Any) -> tuple[int, str] | None:
+    """The first key given twice in one mapping of a composed YAML tree (`yaml.compose`), as
+    (its line, the problem); None if every key is unique. YAML keeps the last one silently."""
+    if hasattr(node, "value") and isinstance(node.value, list):
+        seen: dict[Any, int] = {}
+        for item in node.value:
+            key, value = item if isinstance(item, tuple) else (None, item)
+            if key is not None and hasattr(key, "tag") and isinstance(key.value, str):
+                line = key.start_mark.line + 1
+                if (key.tag, key.value) in seen:
+                    return line, f"`{key.value}` is given twice (first on line {seen[key.tag, key.value]})"
+                seen[key.tag, key.value] = line
+            found = duplicate_key(value)
+            if found:
+                return found
+    return None
+
+
 def _number_kind(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 

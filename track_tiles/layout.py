@@ -30,6 +30,8 @@ from pathlib import Path as FsPath
 
 import yaml
 
+from selector.config_checks import duplicate_key
+
 from .catalogue import ROTATIONS, Port, Side, TileKind, lookup, rotate_port, rotated_footprint, CATALOGUE
 
 GRASS = "."
@@ -228,6 +230,9 @@ def parse_layout(text: str, source: str = "<layout>") -> Layout:
         mark = getattr(exc, "problem_mark", None)
         line = mark.line + 1 if mark else None
         raise LayoutError(source, [Problem(f"not valid YAML: {getattr(exc, 'problem', exc)}", line)]) from None
+    twice = duplicate_key(root)
+    if twice:  # YAML would keep the last one silently (a route or a row given twice)
+        raise LayoutError(source, [Problem(twice[1], twice[0])])
     if not isinstance(root, yaml.MappingNode):
         raise LayoutError(source, [Problem("a layout is a YAML mapping with at least `name` and `tiles`", 1)])
     top = _node_map(root)
@@ -360,13 +365,8 @@ def _parse_routes(node: yaml.Node, layout: Layout) -> tuple[dict[str, RouteSpec]
     problems: list[Problem] = []
     if not isinstance(node, yaml.MappingNode):
         return routes, [Problem("`routes` must map route names to {start: ..., goal: ...}", node.start_mark.line + 1)]
-    seen: set[str] = set()
-    for name_node, spec_node in node.value:
+    for name_node, spec_node in node.value:  # a name given twice: parse_layout's duplicate_key
         line = spec_node.start_mark.line + 1
-        if name_node.value in seen:
-            problems.append(Problem(f"route {name_node.value!r} is defined twice", line))
-            continue
-        seen.add(name_node.value)
         try:
             data = yaml.safe_load(yaml.serialize(spec_node))
             if not isinstance(data, dict):

@@ -320,7 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "input or a run folder that cannot be written (checked before any process "
                                    "starts; mid-run: a clean stop, what was written kept), 130 on Ctrl-C (the "
                                    "summary and events of what ran, and the report, are written).")
-    s.add_argument("--config", help="YAML/JSON file with run settings (keys as the flags, with underscores)")
+    s.add_argument("--config", help="YAML/JSON file with run settings (keys as the flags, with underscores), or a "
+                                    "run folder's config.json to run it again (give --out: its own is not taken)")
     s.add_argument("--layout", help="shipped layout name or layout YAML file (default paper)")
     s.add_argument("--route", help="route of the layout (default 'default')")
     s.add_argument("--out", help="run folder (default build/paper)")

@@ -26,7 +26,8 @@ from typing import Any
 
 import yaml
 
-from selector.config_checks import ConfigError, check_numbers, finite_number, read_config_text, yaml_error_line
+from selector.config_checks import (ConfigError, check_numbers, duplicate_key, finite_number, read_config_text,
+                                    yaml_error_line)
 from selector.route_planner import TURN_MAX_RADIUS_RANGE
 from selector.selector_config import CoefficientMode, Strategy
 from track_tiles.render import PX_PER_M_RANGE
@@ -229,19 +230,35 @@ def _typed(name: str, value: Any, default: Any, source: str) -> Any:
     return value
 
 
-def _key_lines(text: str) -> dict[Any, int]:
-    """Line (1-based) of each top-level key of a YAML/JSON mapping, for error messages."""
+def _key_lines(text: str, source: str, section: str | None = None) -> dict[Any, int]:
+    """Line (1-based) of each top-level key of a YAML/JSON mapping (or of its mapping `section`), for
+    error messages; a key given twice anywhere is refused (YAML would silently keep the last)."""
     try:
         root = yaml.compose(text)
     except yaml.YAMLError:
         return {}
+    twice = duplicate_key(root)
+    if twice:
+        raise ConfigError(f"{source}:{twice[0]}: {twice[1]}")
+    if isinstance(root, yaml.MappingNode) and section is not None:
+        root = next((v for k, v in root.value if isinstance(k, yaml.ScalarNode) and k.value == section), None)
     if not isinstance(root, yaml.MappingNode):
         return {}
     return {k.value: k.start_mark.line + 1 for k, _ in root.value if isinstance(k, yaml.ScalarNode)}
 
 
+RUN_SECTION = "run"  # a run folder's config.json: its run settings are under "run"
+
+
+def _run_folder_config(data: dict) -> bool:
+    """True for the config.json a run writes (RunFolder.write_config): "run" holds the settings,
+    the other sections are what they resolved to."""
+    return isinstance(data.get(RUN_SECTION), dict) and "layout" in data[RUN_SECTION]
+
+
 def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
-    """Defaults, then the file's keys, then the overrides that are not None."""
+    """Defaults, then the file's keys, then the overrides that are not None. The file may be a run
+    folder's config.json: its run settings (all but its out, so that the rerun does not overwrite it)."""
     defaults = RunConfig()
     known = {f.name for f in fields(RunConfig)}
     values: dict[str, Any] = {}
@@ -254,7 +271,10 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
             raise ConfigError(yaml_error_line(source, exc)) from None
         if not isinstance(data, dict):
             raise ConfigError(f"{source}: a config file is a mapping of keys to values")
-        lines = _key_lines(text)
+        rerun = _run_folder_config(data)  # a run's own config.json: that run again
+        lines = _key_lines(text, source, RUN_SECTION if rerun else None)
+        if rerun:  # its 0s are the regime's values, as written; its out is the run it came from
+            data = {k: v for k, v in data[RUN_SECTION].items() if k != "out"}
         for key, value in data.items():
             where = f"{source}:{lines[key]}" if key in lines else source
             if key in RENAMED_KEYS:
@@ -262,7 +282,8 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
             if key not in known:
                 raise ConfigError(f"{where}: unknown key `{key}` (known: {', '.join(sorted(known))})")
             values[key] = _typed(key, value, getattr(defaults, key), where)
-            _not_zero(key, values[key], where)
+            if not rerun:
+                _not_zero(key, values[key], where)
     for key, value in overrides.items():
         if value is not None:
             values[key] = _typed(key, value, getattr(defaults, key), "command line")

@@ -22,7 +22,7 @@ from bench.drive.run_folder import RunFolder
 from bench.drive.expert import ExpertConfig
 from bench.nodes.faults import FaultConfig
 from bench.plant.simulator import DomainRandomisation, PlantConfig
-from bench.drive.regime import load_regime
+from bench.drive.regime import load_regime, read_regimes
 from bench.ecu.low_level import ActuatorLimits
 from bench.drive.record import NoiseConfig, RecordConfig
 from nets.train import TrainConfig
@@ -221,3 +221,38 @@ def test_an_empty_run_folder_is_refused(out):
     # '' wrote the run's files into the current folder
     with pytest.raises(ConfigError, match="^out: give a folder"):
         build_config(out=out)
+
+
+def test_a_run_folders_config_json_is_that_runs_config_again_but_not_its_folder(tmp_path):
+    """`run --config RUN/config.json` reruns RUN (it was refused: unknown key `run`); its regime
+    knobs are written as 0 (the regime's value) and mean that again; its out is not taken, so the
+    rerun cannot overwrite the run it came from."""
+    config = build_config(layout="loop", pilot="expert", strategy="hybrid", time_limit=7.5, fault_drop_pct=2.0,
+                          out=str(tmp_path / "first"))
+    (tmp_path / "first").mkdir()
+    path = RunFolder(tmp_path / "first").write_config(config, drive=DriveConfig(), expert=ExpertConfig())
+    again = build_config(path)
+    assert again == dataclasses.replace(config, out=RunConfig().out)
+    assert build_config(path, out=str(tmp_path / "second")) == dataclasses.replace(config, out=str(tmp_path / "second"))
+    text = path.read_text().replace('"time_limit": 7.5', '"time_limit": -1')
+    path.write_text(text)
+    line = 1 + text[:text.index('"time_limit"')].count("\n")
+    with pytest.raises(ConfigError, match=rf"^{path}:{line}: time_limit must be"):  # the line in its run section
+        build_config(path)
+
+
+@pytest.mark.parametrize("text, line, first", [("layout: loop\ngrip: 0.5\nlayout: paper\n", 3, 1),
+                                               ('{"grip": 0.5,\n "grip": 0.7}', 2, 1)])
+def test_a_key_given_twice_is_refused(tmp_path, text, line, first):
+    # YAML kept the last one without a word
+    path = tmp_path / "run.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=rf"^{path}:{line}: `\w+` is given twice \(first on line {first}\)$"):
+        build_config(path)
+
+
+def test_a_regime_setting_given_twice_is_refused(tmp_path):
+    path = tmp_path / "regimes.yaml"
+    path.write_text("mine:\n  grip: 0.5\n  grip: 0.7\n")
+    with pytest.raises(ConfigError, match=rf"^{path}:3: `grip` is given twice \(first on line 2\)$"):
+        read_regimes(path)

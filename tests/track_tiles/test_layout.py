@@ -138,7 +138,7 @@ def test_a_route_cannot_start_or_end_on_a_curve_mat():
 
 def test_route_spec_shape_errors_name_the_route():
     ok = "{start: {cell: [1, 2], heading: E}, goal: {cell: [3, 2], heading: W}}"
-    assert "route 'r' is defined twice" in str(_error(LOOP + f"routes:\n  r: {ok}\n  r: {ok}\n"))
+    assert "`r` is given twice (first on line" in str(_error(LOOP + f"routes:\n  r: {ok}\n  r: {ok}\n"))
     assert "route 'r': needs `start` and `goal`, got 5" in str(_error(LOOP + "routes:\n  r: 5\n"))
     flag = "{start: {cell: [true, 2], heading: E}, goal: {cell: [3, 2], heading: W}}"
     assert "must be [row, column]" in str(_error(LOOP + f"routes:\n  r: {flag}\n"))  # a YAML bool is no row
@@ -183,3 +183,12 @@ def test_a_file_that_is_not_utf8_is_one_layout_error_naming_file_and_line(tmp_pa
     assert capsys.readouterr().err.splitlines() == [said]
     assert main(["xodr", str(path), "-o", str(tmp_path / "x.xodr")]) == 2
     assert capsys.readouterr().err.splitlines() == [said] and not (tmp_path / "x.xodr").exists()
+
+
+
+def test_a_key_given_twice_anywhere_is_one_problem_naming_its_line():
+    # YAML kept the last one silently: the second name, the second start of a route
+    assert "t.yaml:2: `name` is given twice (first on line 1)" in str(_error(LOOP.replace("name: t\n", "name: t\nname: u\n")))
+    text = LOOP + "routes:\n  r:\n    start: {cell: [1, 2], heading: E}\n    goal: {cell: [3, 2], heading: W}\n" \
+                  "    start: {cell: [3, 2], heading: W}\n"
+    assert "t.yaml:10: `start` is given twice (first on line 8)" in str(_error(text))

@@ -73,6 +73,7 @@ def prepare(config: RunConfig) -> PreparedRun:
     """World and plan of a run, written into `config.out`."""
     folder = RunFolder(config.out)
     folder.create()
+    folder.clear()  # an earlier run's files here would be read with this one's
     layout = load_layout(config.layout)
     if config.route not in layout.routes:
         raise ConfigError(f"layout {layout.name!r} has no route {config.route!r} "

@@ -17,7 +17,8 @@ names and formats of the files live in one place:
 | `video.mp4` | with `--video` | chase view and car camera |
 | `campaign_run.json` | by a campaign, last | the run's hash (its full configuration), its row, attempt, engine and node: a finished run of a resumable campaign |
 
-The JSON files are strict JSON (no NaN, no Infinity) and whole or absent (a temporary file renamed
+A run prepared in a folder first removes these files of an earlier run there (`RunFolder.clear`);
+other files are left alone. The JSON files are strict JSON (no NaN, no Infinity) and whole or absent (a temporary file renamed
 over the old one); a folder that cannot take one raises `OutputError` naming the file. A file
 that is missing or unreadable when read is a `RunFolderError` naming it.
 """
@@ -56,6 +57,8 @@ PATH_PNG = "path.png"
 CAN_LOG = "can.log"
 VIDEO = "video.mp4"
 CAMPAIGN_RUN = "campaign_run.json"
+WRITTEN = (CONFIG, ROUTE, ROUTE_PNG, SERIES, SUMMARY, EVENTS, SWITCHES, ROUTE_REQUESTS, SPEED_PNG, PATH_PNG, CAN_LOG,
+           "can.asc", "can.blf", VIDEO, CAMPAIGN_RUN)  # and the map, <layout>.xodr
 
 
 class RunFolderError(ValueError):
@@ -107,6 +110,16 @@ class RunFolder:
         with writing(self.path):
             self.path.mkdir(parents=True, exist_ok=True)
         return self.path
+
+    def clear(self) -> None:
+        """Remove what an earlier run wrote here (the files named above, nothing else), so that a
+        new run in the same folder is never read together with the old one's switches, logs or
+        figures. Called when a run is prepared."""
+        with writing(self.path):
+            for name in WRITTEN:
+                (self.path / name).unlink(missing_ok=True)
+            for stale in [*self.path.glob("*.xodr"), *self.path.glob(".*.tmp")]:
+                stale.unlink(missing_ok=True)
 
     def write_config(self, config: RunConfig, **effective: Any) -> Path:
         """config.json: `config` (enums as their strings) plus the effective settings of every

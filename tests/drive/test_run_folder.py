@@ -70,3 +70,19 @@ def test_the_campaign_takes_a_runs_summary_from_its_result(tmp_path, monkeypatch
     assert row["error"] == "" and row["success"] is True, row
     on_disk = json.loads(read(tmp_path / "run" / SUMMARY))
     assert row["mean_squared_speed_error"] == on_disk["mean_squared_speed_error"]
+
+
+def test_a_run_prepared_in_a_used_folder_removes_the_earlier_runs_files_and_nothing_else(tmp_path):
+    """A network run's switches.json, a can.asc, an old map stayed beside a new expert run's files
+    and were read with them (the report, the campaign tables)."""
+    from bench.drive.run import prepare
+    from bench.drive.run_folder import WRITTEN
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    for name in (*WRITTEN, "city.xodr", ".summary.json.tmp"):
+        (folder / name).write_text("an earlier run's\n")
+    (folder / "notes.txt").write_text("the user's\n")
+    prepare(RunConfig(layout="loop", out=str(folder)))
+    assert sorted(p.name for p in folder.iterdir()) == sorted(["notes.txt", "loop.xodr", "route.json", "route.png"])
+    assert (folder / "route.json").read_text() != "an earlier run's\n"

@@ -261,17 +261,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
             stopped.not_written += (no_report,)
         print(f"error: {stopped}", file=sys.stderr)
         return 2
-    logs = ", can.log" if base.ecu is not EcuKind.INPROCESS else ""
-    pictures = {Figures.ALL: ", speed.png, path.png", Figures.NOT_CLEAN: ", speed.png, path.png (runs not clean)",
-                Figures.NONE: ""}[base.figures]
-    files = f"config.json, route.json, series.csv, events.json, summary.json{pictures}{logs}"
+    files = _files_of(next(iter(ran.values()))[-1]) if ran else ""
+    note = " (figures only of the runs not clean)" if base.figures is Figures.NOT_CLEAN else ""
     if expert:
-        print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}: {files}")
+        print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}: {files}{note}")
         return 0 if all(succeeded) else 1
-    print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}<strategy>/: {files}, switches.json")
+    print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}<strategy>/: {files}{note}")
     for report in reports:
         print(f"report   {_shown(report)} (self-contained HTML), report.json, report_figures/")
     return 0
+
+
+def _files_of(folder: Path) -> str:
+    """The files a run wrote into `folder`, in the order the run writes them (run_folder.WRITTEN)."""
+    from bench.drive.run_folder import WRITTEN
+
+    names = [n for n in WRITTEN if (folder / n).is_file()]
+    return ", ".join([*sorted(p.name for p in folder.glob("*.xodr")), *names])
 
 
 def _label(preset: str | None, config: RunConfig) -> str:

@@ -136,3 +136,13 @@ def test_a_layout_that_is_not_utf8_is_one_line_naming_it(tmp_path):
     path.write_bytes(b"\x80" + bytes(range(256)))  # was a UnicodeDecodeError traceback
     assert _bad_input("bench", "run", "--layout", str(path), "--out", str(tmp_path / "run")) == (
         f"error: {path}:1: not UTF-8 text (byte 0x80 at offset 0); a layout is a YAML text file")
+
+
+def test_the_wrote_line_names_the_files_the_run_wrote(tmp_path, capsys):
+    # it was a fixed list: no map, no route.png, no route_requests.json, no can.asc asked for
+    out = tmp_path / "run"
+    main(["run", "--pilot", "expert", "--time-limit", "1", "--out", str(out), "--capture-formats", "log,asc"])
+    wrote = [line for line in capsys.readouterr().out.splitlines() if line.startswith("wrote")]
+    assert len(wrote) == 1
+    listed = wrote[0].split(": ", 1)[1].split(", ")
+    assert set(listed) == {p.name for p in out.iterdir()} and {"can.asc", "paper.xodr", "route.png"} <= set(listed)

@@ -94,9 +94,34 @@ def read_log(path: str | Path) -> list[can.Message]:
         return read_candump(path)
     try:
         with can.LogReader(path) as reader:
-            return list(reader)
+            messages = list(reader)
     except Exception as exc:
         raise LogFormatError(f"{path}: cannot read it as a CAN log: {exc}") from exc
+    for number, msg in enumerate(messages, start=1):  # python-can's readers take what no bus could carry
+        problem = frame_problem(msg)
+        if problem:
+            raise LogFormatError(f"{path}: frame {number} (t={msg.timestamp:.6f} s, ID {msg.arbitration_id:X}): "
+                                 f"{problem}")
+    return messages
+
+
+def frame_problem(msg: can.Message) -> str | None:
+    """Why `msg` is no frame a CAN bus carries (None: it is one): an ID beyond its 11 or 29 bits, a
+    DLC that does not match its data (an .asc's `d 9` reads as 12 bytes announced, 8 given), more
+    than 8 bytes on classic CAN, a CAN FD length that does not exist."""
+    if msg.is_error_frame:
+        return None
+    bits = 29 if msg.is_extended_id else 11
+    if not 0 <= msg.arbitration_id < 1 << bits:
+        return f"the ID does not fit in {bits} bits"
+    if msg.is_remote_frame:
+        return None if 0 <= msg.dlc <= 8 else f"a remote frame's DLC is 0-8, not {msg.dlc}"
+    n = len(msg.data)
+    if msg.is_fd:
+        return None if n in CANFD_LENGTHS and msg.dlc == n else f"a CAN FD frame cannot have {msg.dlc} / {n} data bytes"
+    if n > 8 or msg.dlc != n:
+        return f"a classic CAN frame has 0-8 data bytes and its DLC says how many; here DLC {msg.dlc}, {n} bytes"
+    return None
 
 
 

@@ -473,3 +473,42 @@ def test_a_capture_sent_sigterm_again_and_again_still_ends_cleanly(tmp_path):
     result = capture.end()
     assert result.returncode == 0 and result.frames == 20
     assert len(read_log(tmp_path / "can.log")) == 20
+
+
+ASC_HEAD = ("date Fri Dec 18 01:00:00.000 pm 2026\nbase hex  timestamps absolute\ninternal events logged\n"
+            "Begin Triggerblock Fri Dec 18 01:00:00.000 pm 2026\n")
+
+
+@pytest.mark.parametrize("frame, problem", [
+    ("100             Rx   d 9 01 02 03 04 05 06 07 08 09", "here DLC 12, 8 bytes"),  # python-can: DLC 9 -> 12
+    ("1FFFFFFFFx      Rx   d 2 01 02", "ID 1FFFFFFFF): the ID does not fit in 29 bits"),
+])
+def test_a_log_of_another_format_with_a_frame_no_bus_carries_is_refused_naming_the_frame(tmp_path, frame, problem):
+    """python-can's .asc reader took them (a classic frame announcing 12 bytes and carrying 8, a
+    33-bit ID), and the replay sent them."""
+    log = tmp_path / "bad.asc"
+    log.write_text(ASC_HEAD + "   0.000000 1  7FF             Rx   d 1 00\n"
+                   f"   0.010000 1  {frame}\nEnd TriggerBlock\n")
+    with pytest.raises(LogFormatError, match=re.escape(f"{log}: frame 2 (t=0.010000 s, ") + ".*" + re.escape(problem)):
+        read_log(log)
+
+
+def test_frames_of_every_kind_a_bus_carries_pass_the_frame_check_and_round_trip_through_asc(tmp_path):
+    from bench.bus.can_log import frame_problem
+
+    good = [can.Message(arbitration_id=0x7FF, data=b"\x01" * 8, is_extended_id=False),
+            can.Message(arbitration_id=0x1FFFFFFF, data=b"", is_extended_id=True),
+            can.Message(arbitration_id=0x120, is_remote_frame=True, dlc=4, is_extended_id=False),
+            can.Message(arbitration_id=0x130, data=b"\x02" * 12, is_fd=True, is_extended_id=False)]
+    assert [frame_problem(m) for m in good] == [None] * 4
+    bad = [can.Message(arbitration_id=0x800, is_extended_id=False, check=False),
+           can.Message(arbitration_id=0x100, data=b"\x00" * 9, is_extended_id=False, check=False),
+           can.Message(arbitration_id=0x100, data=b"\x00" * 9, is_fd=True, is_extended_id=False, check=False),
+           can.Message(arbitration_id=0x100, is_remote_frame=True, dlc=9, is_extended_id=False, check=False)]
+    assert all(frame_problem(m) for m in bad)
+    path = tmp_path / "good.asc"
+    with can.ASCWriter(path) as writer:
+        for i, m in enumerate(good):
+            m.timestamp = 1.0 + i / 100
+            writer.on_message_received(m)
+    assert len(read_log(path)) == 4

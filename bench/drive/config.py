@@ -157,6 +157,14 @@ class RunConfig:
             raise ConfigError(f"capture_formats: unknown format(s) {', '.join(sorted(unknown))} (log, asc, blf)")
         if self.clock is Clock.REALTIME and self.ecu is EcuKind.INPROCESS:
             raise ConfigError("clock 'realtime' needs an ECU on a bus (ecu 'emulator' or 'external')")
+        if self.ecu is EcuKind.INPROCESS:  # no bus: a bus or a capture asked for would silently be none
+            asked = [name for name, value, unset in (("interface", self.interface, ""), ("channel", self.channel, ""),
+                                                     ("bus_kwargs", self.bus_kwargs, {}),
+                                                     ("capture_formats", self.capture_formats, "log"))
+                     if value != unset]
+            if asked:
+                raise ConfigError(f"ecu 'inprocess' has no bus and captures nothing: {', '.join(asked)} would be "
+                                  "ignored (use ecu 'emulator' or 'external', or leave them out)")
         try:
             self.faults()
         except ValueError as exc:
@@ -281,8 +289,10 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
                 raise ConfigError(f"{where}: `{key}` is now `{RENAMED_KEYS[key]}` (python-can's option name)")
             if key not in known:
                 raise ConfigError(f"{where}: unknown key `{key}` (known: {', '.join(sorted(known))})")
+            if key in REGIME_KNOBS and value is None:  # null: the regime's value (as config.json writes it)
+                continue
             values[key] = _typed(key, value, getattr(defaults, key), where)
-            if not rerun:
+            if not rerun:  # a run's config.json of before null was written has 0 for the regime's
                 _not_zero(key, values[key], where)
     for key, value in overrides.items():
         if value is not None:
@@ -295,7 +305,9 @@ REGIME_KNOBS = ("ecu_max_decel", "ecu_max_accel", "grip", "turn_distance")  # 0 
 
 
 def _not_zero(key: str, value: Any, where: str) -> None:
-    """A regime knob given as 0 would silently mean "the regime's" (RunConfig's marker): refused."""
+    """A regime knob given as 0 would silently mean "the regime's" (RunConfig's marker): refused;
+    a file says null (or leaves the key out) for the regime's value."""
     if key in REGIME_KNOBS and value == 0:
         name = "--" + key.replace("_", "-") if where == "command line" else key
-        raise ConfigError(f"{where}: {name} must be > 0 (leave it out for the regime's value)")
+        leave = "leave it out" if where == "command line" else "null or leave it out"
+        raise ConfigError(f"{where}: {name} must be > 0 ({leave} for the regime's value)")

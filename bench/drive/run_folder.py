@@ -41,7 +41,7 @@ from selector.behaviors import Behavior
 
 from bench.output import writing
 
-from .config import RunConfig
+from .config import REGIME_KNOBS, RunConfig
 from .metrics import DEFAULT_GRIP, Event, SwitchMetrics, read_time_series, switch_metrics, switch_summary
 
 CONFIG = "config.json"
@@ -122,9 +122,14 @@ class RunFolder:
                 stale.unlink(missing_ok=True)
 
     def write_config(self, config: RunConfig, **effective: Any) -> Path:
-        """config.json: `config` (enums as their strings) plus the effective settings of every
-        part of the run (dataclasses or plain mappings)."""
-        data = {"run": config.to_dict()}
+        """config.json: `config` (enums as their strings, a regime knob left to the regime as null:
+        a --config file again) plus the effective settings of every part of the run (dataclasses or
+        plain mappings)."""
+        run = config.to_dict()
+        for knob in REGIME_KNOBS:  # 0, RunConfig's marker, is written as null: "the regime's value"
+            if run[knob] == 0:
+                run[knob] = None
+        data = {"run": run}
         data.update({k: asdict(v) if is_dataclass(v) else v for k, v in effective.items()})
         return write_json(self / CONFIG, data)
 

@@ -214,6 +214,8 @@ def test_a_regime_knob_given_as_zero_is_refused_not_taken_as_the_regimes_value(t
     with pytest.raises(ConfigError, match=rf"^{path}:2: {key} must be > 0"):
         build_config(path)
     assert build_config(**{key: 0.5}).__getattribute__(key) == 0.5
+    path.write_text(f"layout: loop\n{key}: null\n")  # null: the regime's, as config.json writes it
+    assert getattr(build_config(path), key) == 0.0
 
 
 @pytest.mark.parametrize("out", ["", "  "])
@@ -231,6 +233,7 @@ def test_a_run_folders_config_json_is_that_runs_config_again_but_not_its_folder(
                           out=str(tmp_path / "first"))
     (tmp_path / "first").mkdir()
     path = RunFolder(tmp_path / "first").write_config(config, drive=DriveConfig(), expert=ExpertConfig())
+    assert json.loads(path.read_text())["run"]["grip"] is None  # the regime's grip, as a file says it
     again = build_config(path)
     assert again == dataclasses.replace(config, out=RunConfig().out)
     assert build_config(path, out=str(tmp_path / "second")) == dataclasses.replace(config, out=str(tmp_path / "second"))
@@ -256,3 +259,13 @@ def test_a_regime_setting_given_twice_is_refused(tmp_path):
     path.write_text("mine:\n  grip: 0.5\n  grip: 0.7\n")
     with pytest.raises(ConfigError, match=rf"^{path}:3: `grip` is given twice \(first on line 2\)$"):
         read_regimes(path)
+
+
+@pytest.mark.parametrize("asked, says", [({"capture_formats": "log,blf"}, "capture_formats"),
+                                         ({"interface": "udp_multicast"}, "interface"),
+                                         ({"channel": "vcan0", "bus_kwargs": {"port": 1}}, "channel, bus_kwargs")])
+def test_a_bus_or_capture_asked_for_with_the_ecu_in_process_is_refused(asked, says):
+    # the run had no bus: it drove without a word and wrote no can.blf
+    with pytest.raises(ConfigError, match=rf"^ecu 'inprocess' has no bus and captures nothing: {says} would be"):
+        RunConfig(ecu="inprocess", **asked)
+    RunConfig(ecu="emulator", **asked)

@@ -9,7 +9,7 @@ import pytest
 
 import bench.drive.config as run_config
 import selector.selector_config as selector_config
-from bench.drive.config import Clock, EcuKind, PilotKind, RunConfig, build_config
+from bench.drive.config import REGIME_KNOBS, Clock, EcuKind, PilotKind, RunConfig, build_config
 from bench.drive.run_folder import RunFolder
 from can_dbc.codec import Codec
 from selector.config_checks import ConfigError
@@ -34,7 +34,8 @@ def test_config_json_records_the_enums_as_strings_and_reads_back(tmp_path):
     run = json.loads(path.read_text())["run"]
     assert run["strategy"] == "hybrid" and run["ecu"] == "external" and run["clock"] == "realtime"
     assert run["pilot"] == "nets" and run["interpolation"] == "turn_distance" and run["on_capture_loss"] == "continue"
-    assert all(type(v) in (str, int, float, bool, dict) for v in run.values()), run
+    assert all(type(v) in (str, int, float, bool, dict) for k, v in run.items() if k not in REGIME_KNOBS), run
+    assert [run[k] for k in REGIME_KNOBS] == [None] * 4  # not set: the regime's values
     again = tmp_path / "again.json"
     again.write_text(json.dumps(run))
     assert build_config(again) == config  # the same keys and strings as a --config file

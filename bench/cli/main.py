@@ -161,6 +161,10 @@ def run_configs(args: argparse.Namespace, regime: str | None = None,
         flags["regime"] = regime  # RunConfig.regime: one preset per run
     base = build_config(args.config, **flags, out=out or args.out)
     if base.pilot is PilotKind.EXPERT:
+        unused = [f for f, v in (("--strategy", args.strategy), ("--weights", getattr(args, "weights", None))) if v]
+        if unused:  # the expert drives without networks and selector: the run would not be what was asked
+            raise ConfigError(f"{', '.join(unused)}: the expert pilot drives without the networks and the Behavior "
+                              "Selector (use --pilot nets, or leave them out)")
         return base, [base]
     folder = Path(base.out)
     return base, [build_config(args.config, **flags, strategy=s, out=str(folder / s.value))

@@ -170,9 +170,13 @@ class RunConfig:
         except ValueError as exc:
             raise ConfigError(f"fault settings: {exc}") from None
         try:
-            parse_route_requests(self.route_requests)
+            requests = parse_route_requests(self.route_requests)
         except ValueError as exc:
             raise ConfigError(f"route_requests: {exc}") from None
+        late = [t for t, _ in requests if t >= self.time_limit]
+        if late:  # it would never be sent, and the run would not say so
+            raise ConfigError(f"route_requests: a request at {late[0]:g} s comes at or after the time limit "
+                              f"({self.time_limit:g} s): it would never be sent")
         self.effective_regime()  # the regime loads and the knobs fit it
 
     def effective_regime(self, weights_turn_distance: float | None = None) -> Regime:

@@ -146,3 +146,15 @@ def test_the_wrote_line_names_the_files_the_run_wrote(tmp_path, capsys):
     assert len(wrote) == 1
     listed = wrote[0].split(": ", 1)[1].split(", ")
     assert set(listed) == {p.name for p in out.iterdir()} and {"can.asc", "paper.xodr", "route.png"} <= set(listed)
+
+
+@pytest.mark.parametrize("flags, says", [(["--strategy", "basic"], "--strategy"),
+                                         (["--weights", "nets/weights/paper"], "--weights"),
+                                         (["--strategy", "all", "--weights", "w"], "--strategy, --weights")])
+def test_selector_options_with_the_expert_pilot_are_refused(tmp_path, capsys, flags, says):
+    # the expert drove and the strategy asked for was silently not used
+    assert main(["run", "--pilot", "expert", "--out", str(tmp_path / "run"), *flags]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {says}: the expert pilot drives without the networks and the Behavior Selector "
+                   "(use --pilot nets, or leave them out)"]
+    assert not (tmp_path / "run").exists()

@@ -269,3 +269,11 @@ def test_a_bus_or_capture_asked_for_with_the_ecu_in_process_is_refused(asked, sa
     with pytest.raises(ConfigError, match=rf"^ecu 'inprocess' has no bus and captures nothing: {says} would be"):
         RunConfig(ecu="inprocess", **asked)
     RunConfig(ecu="emulator", **asked)
+
+
+def test_a_route_request_after_the_time_limit_is_refused():
+    # it was never sent, and nothing said so
+    with pytest.raises(ConfigError, match=r"^route_requests: a request at 50 s comes at or after the time limit "
+                                          r"\(40 s\): it would never be sent$"):
+        RunConfig(time_limit=40.0, route_requests="4@3.5,0.25; 50@3.5,0.25")
+    RunConfig(time_limit=40.0, route_requests="4@3.5,0.25; 39.9@3.5,0.25")

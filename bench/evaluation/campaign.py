@@ -461,7 +461,13 @@ def check_campaign_args(args: argparse.Namespace) -> list[str]:
     if not 0 <= args.workers <= MAX_WORKERS:
         raise ConfigError(f"--workers must be 0..{MAX_WORKERS} (4 per core here; 0: in this process), "
                           f"got {args.workers}")
+    if args.address != "auto" and args.engine != "ray":  # the runs would go to this machine's workers
+        raise ConfigError(f"--address {args.address}: a Ray cluster's address, for --engine ray")
     if not args.regime_map:  # the map checks its own defaults (DEFAULT_LAYOUTS)
+        from bench.evaluation.regime_map import map_only_flags
+
+        if given := map_only_flags(args):  # --replot alone would start a whole campaign
+            raise ConfigError(f"{', '.join(given)}: option{'s' if len(given) > 1 else ''} of --regime-map")
         args.layouts = ",".join(check_layouts(args.layouts, CAMPAIGN_LAYOUTS))
     return strategies
 

@@ -213,6 +213,17 @@ def add_regime_map_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--replot", action="store_true", help="redraw the map of --out from its results.csv, no runs")
 
 
+MAP_ONLY = {"--presets": ("presets", ",".join(DEFAULT_PRESETS)),
+            "--braking": ("braking", ",".join(map(str, DEFAULT_BRAKING))),
+            "--turn-distances": ("turn_distances", ",".join(map(str, DEFAULT_TURN_DISTANCES))),
+            "--replot": ("replot", False)}
+
+
+def map_only_flags(args: argparse.Namespace) -> list[str]:
+    """The options of the map given without --regime-map (their values are not the defaults)."""
+    return [flag for flag, (name, default) in MAP_ONLY.items() if getattr(args, name) != default]
+
+
 def main_from_args(args: argparse.Namespace, strategies: list[str]) -> int:
     """`python -m bench eval --regime-map ...` (campaign.main hands over after its own checks)."""
     out = Path(args.out or "build/regime-map")

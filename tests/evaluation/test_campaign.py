@@ -105,6 +105,9 @@ def test_tiny_campaign_through_worker_processes(tmp_path):
     (["--strategies", "foo"], "--strategies: unknown foo"),
     (["--strategies", ""], "--strategies: none given"),
     (["--weights", "/nonexistent-weights"], "/nonexistent-weights/manifest.json: manifest missing"),
+    (["--replot"], "--replot: option of --regime-map"),  # it started a whole campaign
+    (["--presets", "paper", "--turn-distances", "0.6"], "--presets, --turn-distances: options of --regime-map"),
+    (["--address", "10.0.0.1:6379"], "--address 10.0.0.1:6379: a Ray cluster's address, for --engine ray"),
 ])
 def test_each_bad_flag_is_one_line_naming_it_and_exit_2_before_any_run(tmp_path, args, says):
     """Not one line for all of them, not a traceback, not a campaign of errored runs (the weights)."""

@@ -8,17 +8,13 @@ same class): `PROG: error: MESSAGE` on stderr, exit code 2; `--help` is unchange
 
     from bench.arguments import OneLineErrorParser
     parser = OneLineErrorParser(prog="python -m bench ecu-check", description=...)
+
+It lives in `selector/config_checks.py` beside the project's other input checks, so that the entry
+points outside bench/ (nets, track_tiles, can_dbc, the route planner) use the same one.
 """
 
 from __future__ import annotations
 
-import argparse
-from typing import NoReturn
+from selector.config_checks import OneLineErrorParser, count
 
-
-class OneLineErrorParser(argparse.ArgumentParser):
-    """`argparse.ArgumentParser` whose errors are one line, `PROG: error: MESSAGE`, and exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
-
+__all__ = ["OneLineErrorParser", "count"]

@@ -23,7 +23,6 @@ The DBC is first loaded with `can_dbc.codec.Codec`, so a DBC that breaks the ben
 
 from __future__ import annotations
 
-import argparse
 import re
 import shutil
 import subprocess
@@ -32,6 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cantools.database.can.c_source import camel_to_snake_case
+
+from selector.config_checks import OneLineErrorParser  # bad input is one line, as everywhere
 
 from .codec import DEFAULT_DBC_PATH, Codec, DbcError, load_codec
 
@@ -152,7 +153,7 @@ def generate(out: str | Path = DEFAULT_OUT, dbc_path: str | Path = DEFAULT_DBC_P
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m can_dbc.generate_c") -> int:
-    p = argparse.ArgumentParser(prog=prog, description="Generate the C codec of an ECU node from the DBC: cantools' "
+    p = OneLineErrorParser(prog=prog, description="Generate the C codec of an ECU node from the DBC: cantools' "
                                 "generate_c_source (with --use-round, to round as the Python codec does), the E2E "
                                 "data IDs per message, and the hand-written E2E helpers (CRC-8, counter, check). "
                                 "Exit 0 done, 2 bad input.")

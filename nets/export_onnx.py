@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from selector.behaviors import Behavior
+from selector.config_checks import OneLineErrorParser
 
 from .dataset import DatasetError, load_dataset, read_meta
 from .inference import DEFAULT_WEIGHTS, BehaviorNetworks
@@ -184,7 +185,7 @@ def max_difference(session, module: torch.nn.Module, images: np.ndarray, speeds:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m nets.export_onnx", description=__doc__.splitlines()[0])
+    ap = OneLineErrorParser(prog="python -m nets.export_onnx", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped nets/weights/robust)")
     ap.add_argument("--out", default="build/onnx", help="output folder (default %(default)s)")
     ap.add_argument("--stacked", action="store_true", help="also export all four networks as one graph")

@@ -30,7 +30,6 @@ next instruction, over the episodes; and the same percentiles over every frame o
 
 from __future__ import annotations
 
-import argparse
 import math
 import platform
 import sys
@@ -43,7 +42,7 @@ import numpy as np
 import torch
 
 from selector.behaviors import Behavior
-from selector.config_checks import check_numbers, interval
+from selector.config_checks import OneLineErrorParser, check_numbers, interval
 
 from .dataset import BehaviorDataset, DatasetError, dataset_hash, load_dataset, route_split
 from .model import DEFAULT_CONFIGS, NETWORK_BEHAVIORS, BehaviorNet, NetConfig, network_behavior
@@ -381,7 +380,7 @@ def _regime_of(datasets: Mapping[Behavior, BehaviorDataset]) -> dict[str, Any] |
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m nets.train", description=__doc__.splitlines()[0])
+    ap = OneLineErrorParser(prog="python -m nets.train", description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="build/data/robust",
                     help="dataset root with one folder per behaviour (default %(default)s)")
     ap.add_argument("--out", default="nets/weights/robust", help="weights folder (default %(default)s)")

@@ -14,12 +14,13 @@ A float field with no declared interval is still checked for finiteness, and
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, NoReturn
 
 __all__ = ["ConfigError", "Interval", "check_numbers", "finite_number", "interval"]
 
@@ -164,3 +165,25 @@ def check_numbers(config: Any, ranges: Mapping[str, str | Interval], where: str 
             for name, number in _numbers_in(value, f.name, strict=False):
                 if isinstance(number, float):
                     finite_number(name, number, None, where)
+
+
+# ----------------------------------------------------------------------------- command lines
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """`argparse.ArgumentParser` whose errors are one line, `PROG: error: MESSAGE`, and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
+
+
+
+def count(text: str) -> int:
+    """argparse type of a how-many option (`--show`): a whole number >= 0 (a negative one would
+    slice from the end: `[:-1]`, all but one)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {value}")
+    return value

@@ -56,7 +56,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .config_checks import ConfigError, finite_number
+from .config_checks import ConfigError, OneLineErrorParser, finite_number
 from .lane_graph import DEFAULT_DRIVABLE_TYPES, LaneGraph, LaneKey, LaneNode, build_lane_graph
 from .opendrive import OpenDriveError, OpenDriveMap, read_opendrive
 from .route import (DrivingInstruction, InstructionKind, OffRoadError, Route, RoutePiece, RoutingError,
@@ -512,7 +512,7 @@ def _format_route(route: Route) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="python -m selector.route_planner",
         description="Plan the shortest lane route on an OpenDRIVE map and print its driving "
                     "instructions (TURN_LEFT, TURN_RIGHT, CROSS, STOP; Follow Lane is implicit).",

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from selector.config_checks import ConfigError, finite_number, interval  # the project's one range check
+from selector.config_checks import ConfigError, OneLineErrorParser, finite_number, interval  # the project's one range check
 
 from .asam_qc import QcRunError, QcUnavailable, format_report, run_checker
 from .catalogue import CATALOGUE
@@ -103,7 +103,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="python -m track_tiles",
         description="Track mats: validate layouts, render pictures and textures, export OpenDRIVE maps, "
                     "check them with ASAM's checker, generate random layouts. Lengths in metres; "

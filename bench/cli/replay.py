@@ -21,7 +21,7 @@ from bench.bus.can_log import ReplayError
 from bench.ecu.logic import EcuConfig
 from bench.ecu.regression import SHOW, check_ecu
 
-from bench.arguments import OneLineErrorParser
+from bench.arguments import OneLineErrorParser, count
 
 DESCRIPTION = """\
 Replay a captured CAN log (candump .log as `bench run` writes it; .asc/.blf for `bus`).
@@ -64,7 +64,7 @@ def build_parser(prog: str = "python -m bench replay") -> argparse.ArgumentParse
     r.add_argument("--log", default="can.log", help="the log's file name in RUN_DIR (default can.log)")
     for s in (c, r):
         s.add_argument("--json", action="store_true", help="print the report as JSON (machine-readable)")
-        s.add_argument("--show", type=int, default=SHOW, help=f"differences listed (default {SHOW})")
+        s.add_argument("--show", type=count, default=SHOW, help=f"differences listed (default {SHOW})")
     sub.add_parser("bus", add_help=False, help="(a) play a log onto a bus with its recorded timing "
                                                "(bench.bus.replay; `bus --help`)")
     return p

@@ -58,6 +58,16 @@ def _bad_input(module: str, *args: str) -> str:
     ("bench.benchmarks.lockstep", ["--repeats", "0"], "python -m bench.benchmarks.lockstep", "--repeats must be"),
     ("bench.benchmarks.realtime_shield", ["--configs", "busy-shielded,calm"],
      "python -m bench.benchmarks.realtime_shield", "argument --configs: unknown configuration calm"),
+    # these printed argparse's usage before the error (2-5 lines): the other packages' entry points
+    ("bench", ["ecu-check", "--bogus"], "python -m bench ecu-check", "unrecognized arguments: --bogus"),
+    ("bench", ["ecu-check", "--show", "-1"], "python -m bench ecu-check", "--show: must be a whole number >= 0"),
+    ("bench", ["replay", "check", "x.log", "--show", "-2"], "python -m bench replay check", "whole number >= 0"),
+    ("nets.train", ["--bogus"], "python -m nets.train", "unrecognized arguments: --bogus"),
+    ("nets.export_onnx", ["--bogus"], "python -m nets.export_onnx", "unrecognized arguments: --bogus"),
+    ("track_tiles", [], "python -m track_tiles", "the following arguments are required: COMMAND"),
+    ("track_tiles", ["validate"], "python -m track_tiles validate", "the following arguments are required"),
+    ("can_dbc.generate_c", ["--bogus"], "python -m can_dbc.generate_c", "unrecognized arguments: --bogus"),
+    ("selector.route_planner", [], "python -m selector.route_planner", "the following arguments are required"),
 ])
 def test_bad_input_is_one_line_and_exit_2_on_every_entry_point(module, args, prog, says):
     line = _bad_input(module, *args)

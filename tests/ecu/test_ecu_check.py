@@ -172,10 +172,11 @@ def test_the_check_reaches_an_ecu_on_the_bus_its_python_can_options_name(capsys)
         if bus.host_local and bus.interface == "udp_multicast":
             code, report = _main_json(capsys, "--run-id", run_id)  # the same bus, by its run id alone
             assert code == 0 and report["passed"] and f"run id {run_id!r}" in report["bus"]
-    # the old spelling is gone, said in one line (argparse's usage line before it)
+    # the old spelling is gone, said in one line
     proc = subprocess.run([sys.executable, "-m", "bench", "ecu-check", "--bus-interface", "socketcan"],
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "unrecognized arguments: --bus-interface" in proc.stderr.splitlines()[-1]
+    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("pybullet build time")]
+    assert proc.returncode == 2 and len(lines) == 1 and "unrecognized arguments: --bus-interface" in lines[0]
 
 
 def test_a_bus_that_cannot_be_opened_is_one_line_and_exit_2_from_the_command_line():

@@ -19,6 +19,7 @@ import can
 from can_dbc.codec import Codec, DbcError
 from selector.config_checks import ConfigError, finite_number
 
+from bench.arguments import OneLineErrorParser, count
 from bench.bus.child import ChildError, ChildProcess
 from bench.bus.selection import (BusConfig, add_bus_arguments, config_from_args, host_local_channel, new_run_id,
                                  open_bus)
@@ -33,7 +34,7 @@ BUS_OPTIONS = ("interface", "channel", "bus_kwargs", "bitrate", "data_bitrate", 
 
 
 def build_parser(prog: str = "python -m bench ecu-check") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description=(
+    p = OneLineErrorParser(prog=prog, description=(
         "ECU conformance suite: plays the bench's PILOT and PLANT nodes against the ECU on the CAN bus, drives it "
         "through a scripted sequence (valid commands, bad CRC / data ID / repeated counter / counter jump / wrong "
         "DLC / out-of-range / unknown identifiers / its own identifiers from another node, watchdog silence and "
@@ -58,7 +59,7 @@ def build_parser(prog: str = "python -m bench ecu-check") -> argparse.ArgumentPa
                    help="the ECU's watchdog if it is not the DBC's WatchdogCycles (as the emulator's option)")
     add_limit_arguments(p, "the ECU's declared limit R9 judges against (with --spawn-emulator also the emulator's)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.add_argument("--show", type=int, default=4, help="evidence frames shown per requirement (default 4)")
+    p.add_argument("--show", type=count, default=4, help="evidence frames shown per requirement (default 4)")
     return p
 
 

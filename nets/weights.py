@@ -230,6 +230,8 @@ def read_manifest(weights_dir: str | Path) -> dict[str, Any]:
         raise WeightsError(f"{path}: 'networks' must be an object")
     try:  # here, so that the error names the manifest (the selector's own check cannot)
         finite_number("turn_distance", manifest["turn_distance"], "(0, 10] m", where=str(path))
+        if manifest.get("stop_distance") is not None:  # of the data; the selector's is its config's
+            finite_number("stop_distance", manifest["stop_distance"], "[0, 10] m", where=str(path))
     except ConfigError as exc:
         raise WeightsError(str(exc)) from None
     return manifest

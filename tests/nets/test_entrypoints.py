@@ -63,3 +63,16 @@ def test_a_manifest_with_a_nan_turn_distance_is_a_weights_error_naming_it(nan_we
     # every command line that reads weights shows that line (here: the export)
     assert one_line(run("nets.export_onnx", "--weights", str(nan_weights), "--out", str(nan_weights / "o"))) == (
         f"error: {path}: turn_distance must be a finite number in (0, 10] m, got nan")
+
+
+@pytest.mark.parametrize("value", [-0.5, float("inf"), "half"])
+def test_a_manifest_with_a_stop_distance_out_of_range_is_a_weights_error_naming_it(tmp_path, value):
+    # it was read into the exported ONNX manifest as it was
+    weights = tmp_path / "weights"
+    shutil.copytree(DEFAULT_WEIGHTS, weights)
+    manifest = json.loads((weights / MANIFEST_NAME).read_text())
+    manifest["stop_distance"] = value
+    (weights / MANIFEST_NAME).write_text(json.dumps(manifest))
+    with pytest.raises(WeightsError, match=rf"^{weights / MANIFEST_NAME}: stop_distance must be a finite number in "
+                                           r"\[0, 10\] m, got"):
+        read_manifest(weights)

@@ -11,7 +11,7 @@ from selector.config_checks import ConfigError, OneLineErrorParser, finite_numbe
 from .asam_qc import QcRunError, QcUnavailable, format_report, run_checker
 from .catalogue import CATALOGUE
 from .generator import GRID_RANGE, RECTANGLES_RANGE, random_layout
-from .layout import Layout, LayoutError, load_layout, shipped_layouts
+from .layout import Layout, LayoutError, Problem, load_layout, shipped_layouts
 from .network import build_network
 from .opendrive_export import write_opendrive
 from .render import PX_PER_M_RANGE, ground_texture, render_picture
@@ -34,6 +34,10 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 def _summary(layout: Layout) -> str:
     net = build_network(layout)
+    unreachable = net.unreachable_routes()
+    if unreachable:
+        raise LayoutError(layout.source, [Problem(f"route {name!r}: its goal cannot be reached from its start (no "
+                                                  "lane path: the track has separate parts)") for name in unreachable])
     return (f"{layout.source}: OK, {layout.cols} x {layout.rows} mats, {len(net.roads)} roads, "
             f"{len(net.junctions)} junctions ({len(net.connecting_roads)} manoeuvres), "
             f"routes: {', '.join(layout.routes) or '-'}")

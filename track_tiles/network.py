@@ -120,6 +120,23 @@ class RoadNetwork:
                     queue.append(j)
         return depth
 
+    def unreachable_routes(self) -> list[str]:
+        """The layout's routes whose goal no lane path reaches from their start (the track has
+        separate parts): `track_tiles validate` says so, rather than the planner at run time."""
+        lanes = self.directed_lanes()
+
+        def ends(pose) -> list[int]:
+            return [i for i, lane in enumerate(lanes) if self.is_route_end_lane(lane)
+                    and (self.road(lane.road_id).tile.row, self.road(lane.road_id).tile.col) == pose.cell
+                    and (pose.heading is None or lane.to_edge[2] is pose.heading)]
+
+        bad = []
+        for name, spec in self.layout.routes.items():
+            starts, goals = ends(spec.start), set(ends(spec.goal))
+            if starts and goals and not any(goals & set(self.lanes_reachable(lanes, s)) for s in starts):
+                bad.append(name)
+        return bad
+
 
 @dataclass(frozen=True)
 class DirectedLane:

@@ -192,3 +192,32 @@ def test_a_key_given_twice_anywhere_is_one_problem_naming_its_line():
     text = LOOP + "routes:\n  r:\n    start: {cell: [1, 2], heading: E}\n    goal: {cell: [3, 2], heading: W}\n" \
                   "    start: {cell: [3, 2], heading: W}\n"
     assert "t.yaml:10: `start` is given twice (first on line 8)" in str(_error(text))
+
+
+ISLANDS = """\
+name: islands
+tiles: |
+  C:0   S:0  C:270 .  C:0   S:0  C:270
+  S:90  .    S:90  .  S:90  .    S:90
+  C:90  S:0  C:180 .  C:90  S:0  C:180
+routes:
+  across: {start: {cell: [1, 2], heading: E}, goal: {cell: [1, 6], heading: E}}
+  round: {start: {cell: [1, 2], heading: E}, goal: {cell: [3, 2], heading: W}}
+  back: {start: {cell: [1, 6], heading: E}, goal: {cell: [3, 6], heading: W}}
+"""
+
+
+def test_validate_names_a_route_whose_goal_lies_on_another_part_of_the_track(tmp_path, capsys):
+    # it said OK, and `bench run --route across` failed at planning time
+    from track_tiles.__main__ import main
+    from track_tiles.network import build_network
+
+    path = tmp_path / "islands.yaml"
+    path.write_text(ISLANDS)
+    assert build_network(load_layout(path)).unreachable_routes() == ["across"]
+    assert main(["validate", str(path)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"{path}: route 'across': its goal cannot be reached from its start (no lane path: the track has separate "
+        "parts)"]
+    for name in shipped_layouts():
+        assert build_network(load_layout(name)).unreachable_routes() == []

@@ -208,8 +208,11 @@ def main(argv: list[str] | None = None) -> int:
     except DatasetError as exc:
         print(f"error: --data: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:
-        print(f"error: --out: cannot write to {exc.filename or out}: {exc.strerror or exc}", file=sys.stderr)
+    except OSError as exc:  # reading the recorded frames of --data, or writing into --out
+        name = Path(exc.filename) if exc.filename else out
+        data = args.data and Path(args.data).resolve() in (name.resolve(), *name.resolve().parents)
+        what = f"--data: cannot read {name}" if data else f"--out: cannot write to {name}"
+        print(f"error: {what}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     return 0
 

@@ -10,6 +10,10 @@ outside, or not finite (NaN and infinities pass a plain ``x <= 0`` test), is one
 
 A float field with no declared interval is still checked for finiteness, and
 ``tests/test_config_checks.py`` fails until it has one, so a new option cannot skip the check.
+
+Beside it, the project's other checks of what users type: config files read as text
+(`read_config_text`), YAML errors and keys given twice as one `file:line` line (`yaml_error_line`,
+`duplicate_key`), and `OneLineErrorParser`, the argparse parser of every entry point.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, NoReturn
 
-__all__ = ["ConfigError", "Interval", "check_numbers", "finite_number", "interval"]
+__all__ = ["ConfigError", "Interval", "OneLineErrorParser", "check_numbers", "count", "duplicate_key", "finite_number",
+           "interval", "read_config_text", "refuse_duplicate_keys", "yaml_error_line"]
 
 
 class ConfigError(ValueError):
@@ -107,6 +112,13 @@ def duplicate_key(node: Any) -> tuple[int, str] | None:
     return None
 
 
+def refuse_duplicate_keys(root: Any, source: str) -> None:
+    """A ConfigError `source:line: `key` is given twice ...` for the first key given twice."""
+    twice = duplicate_key(root)
+    if twice:
+        raise ConfigError(f"{source}:{twice[0]}: {twice[1]}")
+
+
 def _number_kind(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -174,7 +186,6 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
-
 
 
 def count(text: str) -> int:

@@ -260,7 +260,7 @@ class RoutePlanner:
         if fixed:
             starts = [p for p in starts if self._chained([p.key, *fixed])]
             if not starts:
-                raise ValueError(f"lanes {', '.join(map(str, fixed))} do not follow the start's lane")
+                raise UnreachableError(f"lanes {', '.join(map(str, fixed))} do not follow the start's lane")
         goals = self._goal_candidates(gx, gy)
         best: tuple[float, list[LaneKey], LanePosition, LanePosition] | None = None
         for origin in starts:

@@ -263,7 +263,6 @@ class BusUnavailable(ConfigError):
 def _finish(cfg: dict[str, Any], *, source: str, note: str = "", run_id: str) -> BusConfig:
     cfg = dict(cfg)
     interface = cfg.pop("interface")
-
     channel = cfg.pop("channel", None)
     used_run_id = None
     if interface == "udp_multicast" and channel is None:

@@ -25,7 +25,7 @@ from track_tiles.layout import LayoutError
 
 from bench.bus.capture import OnCaptureLoss
 from bench.bus.selection import add_bus_arguments, probe_bus
-from bench.drive.config import Clock, EcuKind, Figures, PilotKind, RunConfig, build_config
+from bench.drive.config import Clock, EcuKind, Figures, PilotKind, RunConfig, build_config, file_keys
 from bench.output import OutputError, check_writable, writing
 
 from bench.arguments import OneLineErrorParser
@@ -69,10 +69,11 @@ def _values(choice: type) -> tuple[str, ...]:
     return tuple(m.value for m in choice)
 
 
-def _strategies(text: str | None, file_config: RunConfig) -> list[Strategy]:
-    """The strategies of `--strategy all|a,b`; without it, the config file's, else all."""
+def _strategies(text: str | None, file_config: RunConfig, in_file: bool) -> list[Strategy]:
+    """The strategies of `--strategy all|a,b`; without it, the config file's (`in_file`: it gives
+    one, the default's included), else all."""
     if text is None:
-        return [file_config.strategy] if file_config.strategy is not RunConfig.strategy else list(Strategy)
+        return [file_config.strategy] if in_file else list(Strategy)
     names = [s.value for s in Strategy] if text == "all" else [s.strip() for s in text.split(",") if s.strip()]
     bad = [s for s in names if s not in {m.value for m in Strategy}]
     if bad or not names:
@@ -161,14 +162,15 @@ def run_configs(args: argparse.Namespace, regime: str | None = None,
         flags["regime"] = regime  # RunConfig.regime: one preset per run
     base = build_config(args.config, **flags, out=out or args.out)
     if base.pilot is PilotKind.EXPERT:
-        unused = [f for f, v in (("--strategy", args.strategy), ("--weights", getattr(args, "weights", None))) if v]
+        unused = [f for f, v in (("--strategy", args.strategy not in (None, "all")),  # all: make bench-run's
+                                 ("--weights", getattr(args, "weights", None))) if v]
         if unused:  # the expert drives without networks and selector: the run would not be what was asked
             raise ConfigError(f"{', '.join(unused)}: the expert pilot drives without the networks and the Behavior "
                               "Selector (use --pilot nets, or leave them out)")
         return base, [base]
     folder = Path(base.out)
     return base, [build_config(args.config, **flags, strategy=s, out=str(folder / s.value))
-                  for s in _strategies(args.strategy, base)]
+                  for s in _strategies(args.strategy, base, "strategy" in file_keys(args.config))]
 
 
 def run_plan(args: argparse.Namespace) -> tuple[RunConfig, list[tuple[str | None, list[RunConfig]]]]:

@@ -26,8 +26,8 @@ from typing import Any
 
 import yaml
 
-from selector.config_checks import (ConfigError, check_numbers, duplicate_key, finite_number, read_config_text,
-                                    yaml_error_line)
+from selector.config_checks import (ConfigError, check_numbers, finite_number, read_config_text,
+                                    refuse_duplicate_keys, yaml_error_line)
 from selector.route_planner import TURN_MAX_RADIUS_RANGE
 from selector.selector_config import CoefficientMode, Strategy
 from track_tiles.render import PX_PER_M_RANGE
@@ -158,8 +158,9 @@ class RunConfig:
         if self.clock is Clock.REALTIME and self.ecu is EcuKind.INPROCESS:
             raise ConfigError("clock 'realtime' needs an ECU on a bus (ecu 'emulator' or 'external')")
         if self.ecu is EcuKind.INPROCESS:  # no bus: a bus or a capture asked for would silently be none
-            asked = [name for name, value, unset in (("interface", self.interface, ""), ("channel", self.channel, ""),
-                                                     ("bus_kwargs", self.bus_kwargs, {}),
+            asked = [name for name, value, unset in (("interface (-i)", self.interface, ""),
+                                                     ("channel (-c)", self.channel, ""),
+                                                     ("bus_kwargs (--bus-kwargs, -b, --fd)", self.bus_kwargs, {}),
                                                      ("capture_formats", self.capture_formats, "log"))
                      if value != unset]
             if asked:
@@ -231,7 +232,10 @@ def _typed(name: str, value: Any, default: Any, source: str) -> Any:
         raise ConfigError(f"{source}: `{name}` must be a {'mapping' if want is dict else want.__name__}, got {value!r}")
     shown = f"--{name.replace('_', '-')}" if source == "command line" else name
     if name in RUN_RANGES:  # here, where the file and line or the flag are still known
-        finite_number(shown, value, RUN_RANGES[name], source)
+        allowed = RUN_RANGES[name]
+        if name in REGIME_KNOBS and value != 0:  # 0 is the marker (_not_zero); a value set is > 0
+            allowed = "(" + allowed[1:]
+        finite_number(shown, value, allowed, source)
     if name == "regime":  # a preset's name, or a file (its errors name their file and line)
         try:
             load_regime(value)
@@ -249,9 +253,7 @@ def _key_lines(text: str, source: str, section: str | None = None) -> dict[Any, 
         root = yaml.compose(text)
     except yaml.YAMLError:
         return {}
-    twice = duplicate_key(root)
-    if twice:
-        raise ConfigError(f"{source}:{twice[0]}: {twice[1]}")
+    refuse_duplicate_keys(root, source)
     if isinstance(root, yaml.MappingNode) and section is not None:
         root = next((v for k, v in root.value if isinstance(k, yaml.ScalarNode) and k.value == section), None)
     if not isinstance(root, yaml.MappingNode):
@@ -268,25 +270,43 @@ def _run_folder_config(data: dict) -> bool:
     return isinstance(data.get(RUN_SECTION), dict) and "layout" in data[RUN_SECTION]
 
 
+def _file_settings(file: str | Path) -> tuple[str, dict, dict, bool]:
+    """A config file's (source, settings, key lines, whether it is a run's config.json): a run
+    folder's config.json gives its run settings (all but its out)."""
+    source = str(file)
+    text = read_config_text(file)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(yaml_error_line(source, exc)) from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a config file is a mapping of keys to values")
+    rerun = _run_folder_config(data)  # a run's own config.json: that run again
+    lines = _key_lines(text, source, RUN_SECTION if rerun else None)
+    if rerun:  # its 0s are the regime's values, as written; its out is the run it came from
+        data = {k: v for k, v in data[RUN_SECTION].items() if k != "out"}
+    return source, data, lines, rerun
+
+
+def file_keys(file: str | Path | None) -> set[str]:
+    """The settings a config file gives (a knob given as null is not given)."""
+    if file is None:
+        return set()
+    return {k for k, v in _file_settings(file)[1].items() if not (k in REGIME_KNOBS and v is None)}
+
+
 def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
     """Defaults, then the file's keys, then the overrides that are not None. The file may be a run
-    folder's config.json: its run settings (all but its out, so that the rerun does not overwrite it)."""
+    folder's config.json: its run settings, all but its out, which the overrides must give (the
+    rerun would overwrite the run it came from)."""
     defaults = RunConfig()
     known = {f.name for f in fields(RunConfig)}
     values: dict[str, Any] = {}
     if file is not None:
-        source = str(file)
-        text = read_config_text(file)
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ConfigError(yaml_error_line(source, exc)) from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"{source}: a config file is a mapping of keys to values")
-        rerun = _run_folder_config(data)  # a run's own config.json: that run again
-        lines = _key_lines(text, source, RUN_SECTION if rerun else None)
-        if rerun:  # its 0s are the regime's values, as written; its out is the run it came from
-            data = {k: v for k, v in data[RUN_SECTION].items() if k != "out"}
+        source, data, lines, rerun = _file_settings(file)
+        if rerun and overrides.get("out") is None:
+            raise ConfigError(f"{source}: a run's config.json drives that run again: give --out, the new run's "
+                              "folder (the default may be the run's own, and would be overwritten)")
         for key, value in data.items():
             where = f"{source}:{lines[key]}" if key in lines else source
             if key in RENAMED_KEYS:
@@ -314,4 +334,5 @@ def _not_zero(key: str, value: Any, where: str) -> None:
     if key in REGIME_KNOBS and value == 0:
         name = "--" + key.replace("_", "-") if where == "command line" else key
         leave = "leave it out" if where == "command line" else "null or leave it out"
-        raise ConfigError(f"{where}: {name} must be > 0 ({leave} for the regime's value)")
+        default = "the weights' value, else the regime's" if key == "turn_distance" else "the regime's value"
+        raise ConfigError(f"{where}: {name} must be > 0 ({leave} for {default})")

@@ -24,8 +24,8 @@ from typing import Any, Mapping
 
 import yaml
 
-from selector.config_checks import (ConfigError, check_numbers, duplicate_key, finite_number, interval,
-                                    read_config_text, yaml_error_line)
+from selector.config_checks import (ConfigError, check_numbers, finite_number, interval, read_config_text,
+                                    refuse_duplicate_keys, yaml_error_line)
 
 from bench.ecu.low_level import ActuatorLimits
 
@@ -238,9 +238,7 @@ def _parse_regimes(source: str, text: str) -> tuple[tuple[str, Regime], ...]:
         root = yaml.compose(text)
     except yaml.YAMLError as exc:
         raise ConfigError(yaml_error_line(source, exc)) from None
-    twice = duplicate_key(root)
-    if twice:
-        raise ConfigError(f"{source}:{twice[0]}: {twice[1]}")
+    refuse_duplicate_keys(root, source)
     if not isinstance(data, dict) or not data:
         raise ConfigError(f"{source}: a regimes file is a mapping of regime names to their settings")
     lines = _key_lines(root)

@@ -23,6 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from selector.route import Route
+from selector.opendrive_reader import parse_opendrive
 from selector.route_planner import RoutePlanner
 from track_tiles.layout import Layout, load_layout, route_pose_world
 from track_tiles.opendrive_export import write_opendrive
@@ -72,22 +73,30 @@ class PreparedRun:
 def prepare(config: RunConfig) -> PreparedRun:
     """World and plan of a run, written into `config.out`."""
     folder = RunFolder(config.out)
-    folder.create()
-    folder.clear()  # an earlier run's files here would be read with this one's
     layout = load_layout(config.layout)
     if config.route not in layout.routes:
         raise ConfigError(f"layout {layout.name!r} has no route {config.route!r} "
                           f"(it has: {', '.join(layout.routes) or 'none'})")
     layout_route = layout.routes[config.route]
-    with writing(folder.map_file(layout.name)):
-        map_path = write_opendrive(layout, folder.map_file(layout.name))
+    folder.create()
+    map_path = folder.map_file(layout.name)
+    staged = map_path.with_name(f".{map_path.name}.tmp")  # the map, until the route is planned on it
+    try:
+        with writing(map_path):
+            write_opendrive(layout, staged)
+        planner = RoutePlanner(parse_opendrive(staged.read_bytes(), str(map_path)),  # named as it will be
+                               turn_max_radius=config.turn_max_radius)
+        start = route_pose_world(layout, layout_route.start, DEFAULT_SPEC.lane_centre_offset)
+        goal = route_pose_world(layout, layout_route.goal, DEFAULT_SPEC.lane_centre_offset)
+        t0 = time.perf_counter()
+        route = planner.plan(start, goal[:2])
+        plan_ms = (time.perf_counter() - t0) * 1e3
+        # only a run that can start clears an earlier run's files here (they would be read with its own)
+        folder.clear(keep=staged)
+        staged.replace(map_path)
+    finally:
+        staged.unlink(missing_ok=True)
     texture_path = ground_texture(layout, px_per_m=config.texture_px_per_m)
-    planner = RoutePlanner.from_file(map_path, turn_max_radius=config.turn_max_radius)
-    start = route_pose_world(layout, layout_route.start, DEFAULT_SPEC.lane_centre_offset)
-    goal = route_pose_world(layout, layout_route.goal, DEFAULT_SPEC.lane_centre_offset)
-    t0 = time.perf_counter()
-    route = planner.plan(start, goal[:2])
-    plan_ms = (time.perf_counter() - t0) * 1e3
     route_json = folder.write_route({
         "layout": layout.name, "route": config.route, "map": map_path.name,
         "start": {"x": start[0], "y": start[1], "yaw_deg": math.degrees(start[2])},

@@ -17,8 +17,8 @@ names and formats of the files live in one place:
 | `video.mp4` | with `--video` | chase view and car camera |
 | `campaign_run.json` | by a campaign, last | the run's hash (its full configuration), its row, attempt, engine and node: a finished run of a resumable campaign |
 
-A run prepared in a folder first removes these files of an earlier run there (`RunFolder.clear`);
-other files are left alone. The JSON files are strict JSON (no NaN, no Infinity) and whole or absent (a temporary file renamed
+A run prepared in a folder removes these files of an earlier run there once its route is planned
+(`RunFolder.clear`: these names, maps and temporary files); other files are left alone. The JSON files are strict JSON (no NaN, no Infinity) and whole or absent (a temporary file renamed
 over the old one); a folder that cannot take one raises `OutputError` naming the file. A file
 that is missing or unreadable when read is a `RunFolderError` naming it.
 """
@@ -111,15 +111,17 @@ class RunFolder:
             self.path.mkdir(parents=True, exist_ok=True)
         return self.path
 
-    def clear(self) -> None:
-        """Remove what an earlier run wrote here (the files named above, nothing else), so that a
-        new run in the same folder is never read together with the old one's switches, logs or
-        figures. Called when a run is prepared."""
+    def clear(self, keep: Path | None = None) -> None:
+        """Remove what an earlier run wrote here: the files named above, any map (`*.xodr`) and
+        temporary file (`.*.tmp`) but `keep`, nothing else; so that a new run in the same folder is
+        never read together with the old one's switches, logs or figures. Called by `prepare` once
+        the new run's route is planned."""
         with writing(self.path):
             for name in WRITTEN:
                 (self.path / name).unlink(missing_ok=True)
             for stale in [*self.path.glob("*.xodr"), *self.path.glob(".*.tmp")]:
-                stale.unlink(missing_ok=True)
+                if stale != keep:
+                    stale.unlink(missing_ok=True)
 
     def write_config(self, config: RunConfig, **effective: Any) -> Path:
         """config.json: `config` (enums as their strings, a regime knob left to the regime as null:

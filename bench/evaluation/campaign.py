@@ -26,10 +26,8 @@ braking limit x Turn Distance per regime preset instead (bench/evaluation/regime
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
-import multiprocessing
 import os
 import random
 import sys
@@ -39,7 +37,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import yaml
-from tqdm import tqdm
 
 from selector.config_checks import ConfigError, finite_number
 from selector.selector_config import Strategy
@@ -498,21 +495,15 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
         print(f"eval: {exc}", file=sys.stderr)
         return 2
     arms = default_arms(strategies)
-    try:
-        from nets.weights import WeightsError, read_manifest
+    from nets.weights import WeightsError, read_manifest
 
-        read_manifest(weights_folder(base))  # weights that are not there: one line, not an error in every run
-    except WeightsError as exc:
+    try:  # weights that are not there: one line, not an error in every run
+        manifest = read_manifest(weights_folder(base))
+        if args.ablations:  # the training Turn Distance is the sweep's centre
+            arms += ablation_arms(float(manifest["turn_distance"]), sweep)
+    except (WeightsError, ConfigError) as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
-    if args.ablations:
-        from nets.weights import WeightsError, read_manifest  # the training Turn Distance is the sweep's centre
-
-        try:
-            arms += ablation_arms(float(read_manifest(weights_folder(base))["turn_distance"]), sweep)
-        except (WeightsError, ConfigError) as exc:
-            print(f"eval: {exc}", file=sys.stderr)
-            return 2
     try:
         check_writable(args.out)  # before any worker starts
     except OutputError as exc:

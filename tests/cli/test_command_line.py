@@ -160,7 +160,7 @@ def test_the_wrote_line_names_the_files_the_run_wrote(tmp_path, capsys):
 
 @pytest.mark.parametrize("flags, says", [(["--strategy", "basic"], "--strategy"),
                                          (["--weights", "nets/weights/paper"], "--weights"),
-                                         (["--strategy", "all", "--weights", "w"], "--strategy, --weights")])
+                                         (["--strategy", "hybrid", "--weights", "w"], "--strategy, --weights")])
 def test_selector_options_with_the_expert_pilot_are_refused(tmp_path, capsys, flags, says):
     # the expert drove and the strategy asked for was silently not used
     assert main(["run", "--pilot", "expert", "--out", str(tmp_path / "run"), *flags]) == 2
@@ -168,3 +168,14 @@ def test_selector_options_with_the_expert_pilot_are_refused(tmp_path, capsys, fl
     assert err == [f"error: {says}: the expert pilot drives without the networks and the Behavior Selector "
                    "(use --pilot nets, or leave them out)"]
     assert not (tmp_path / "run").exists()
+
+
+def test_make_bench_run_with_the_expert_pilot_passes_strategy_all():
+    # the Makefile always passes --strategy $(STRATEGY), default all: PILOT=expert must still run
+    from bench.cli.main import run_plan
+
+    args = build_parser().parse_args(["run", "--layout", "paper", "--out", "build/x", "--strategy", "all",
+                                      "--pilot", "expert", "--regime", "robust,paper"])
+    base, plan = run_plan(args)
+    assert [(preset, [c.pilot.value for c in configs]) for preset, configs in plan] == [
+        ("robust", ["expert"]), ("paper", ["expert"])]

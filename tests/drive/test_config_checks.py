@@ -135,7 +135,8 @@ def _one_line_error(args: list[str], module: str = "bench") -> str:
     (["--turn-max-radius", "nan"], "--turn-max-radius must be a finite number in (0, 100] m, got nan"),
     (["--fault-drop-pct", "150"], "--fault-drop-pct must be a finite number in [0, 100] %, got 150.0"),
     (["--interpolation-distance=-inf"], "--interpolation-distance must be a finite number in (0, 10] m, got -inf"),
-    (["--turn-distance", "nan"], "--turn-distance must be a finite number in [0, 10] m, got nan"),
+    (["--turn-distance", "nan"], "--turn-distance must be a finite number in (0, 10] m, got nan"),
+    (["--grip", "-1"], "--grip must be a finite number in (0, 2], got -1.0"),  # 0 is refused as well
     (["--rt-priority", "99"], "--rt-priority must be a finite number in [0, 98], got 99"),
 ])
 def test_bench_run_refuses_bad_numbers_in_one_line(args, expected):
@@ -226,22 +227,43 @@ def test_an_empty_run_folder_is_refused(out):
 
 
 def test_a_run_folders_config_json_is_that_runs_config_again_but_not_its_folder(tmp_path):
-    """`run --config RUN/config.json` reruns RUN (it was refused: unknown key `run`); its regime
-    knobs are written as 0 (the regime's value) and mean that again; its out is not taken, so the
-    rerun cannot overwrite the run it came from."""
+    """`run --config RUN/config.json --out NEW` reruns RUN (it was refused: unknown key `run`); a
+    regime knob left to the regime is written as null and means that again; its out is not taken,
+    and without --out the rerun is refused (the default folder may be RUN's own)."""
     config = build_config(layout="loop", pilot="expert", strategy="hybrid", time_limit=7.5, fault_drop_pct=2.0,
                           out=str(tmp_path / "first"))
     (tmp_path / "first").mkdir()
     path = RunFolder(tmp_path / "first").write_config(config, drive=DriveConfig(), expert=ExpertConfig())
     assert json.loads(path.read_text())["run"]["grip"] is None  # the regime's grip, as a file says it
-    again = build_config(path)
-    assert again == dataclasses.replace(config, out=RunConfig().out)
     assert build_config(path, out=str(tmp_path / "second")) == dataclasses.replace(config, out=str(tmp_path / "second"))
-    text = path.read_text().replace('"time_limit": 7.5', '"time_limit": -1')
+    with pytest.raises(ConfigError, match=rf"^{path}: a run's config.json drives that run again: give --out"):
+        build_config(path)
+    old = path.read_text().replace('"grip": null', '"grip": 0.0')  # as runs before null wrote it
+    path.write_text(old)
+    assert build_config(path, out="x").grip == 0.0
+    text = old.replace('"time_limit": 7.5', '"time_limit": -1')
     path.write_text(text)
     line = 1 + text[:text.index('"time_limit"')].count("\n")
     with pytest.raises(ConfigError, match=rf"^{path}:{line}: time_limit must be"):  # the line in its run section
-        build_config(path)
+        build_config(path, out="x")
+
+
+def test_a_rerun_drives_the_runs_strategy_even_the_default_one(tmp_path):
+    # a run's config.json with the default strategy (interpolation) drove all five
+    from bench.cli.main import build_parser, run_configs
+
+    config = build_config(layout="loop", strategy="interpolation", out=str(tmp_path / "first" / "interpolation"))
+    path = RunFolder(tmp_path).write_config(config)
+    args = build_parser().parse_args(["run", "--config", str(path), "--out", str(tmp_path / "again")])
+    base, configs = run_configs(args)
+    assert [(c.strategy.value, c.out) for c in configs] == [("interpolation", str(tmp_path / "again" / "interpolation"))]
+    yaml_file = tmp_path / "run.yaml"
+    yaml_file.write_text("layout: loop\nstrategy: interpolation\n")  # a config file that names it: that one too
+    args = build_parser().parse_args(["run", "--config", str(yaml_file), "--out", str(tmp_path / "y")])
+    assert [c.strategy.value for c in run_configs(args)[1]] == ["interpolation"]
+    yaml_file.write_text("layout: loop\n")  # none named: all
+    args = build_parser().parse_args(["run", "--config", str(yaml_file), "--out", str(tmp_path / "y")])
+    assert len(run_configs(args)[1]) == 5
 
 
 @pytest.mark.parametrize("text, line, first", [("layout: loop\ngrip: 0.5\nlayout: paper\n", 3, 1),
@@ -262,8 +284,9 @@ def test_a_regime_setting_given_twice_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("asked, says", [({"capture_formats": "log,blf"}, "capture_formats"),
-                                         ({"interface": "udp_multicast"}, "interface"),
-                                         ({"channel": "vcan0", "bus_kwargs": {"port": 1}}, "channel, bus_kwargs")])
+                                         ({"interface": "udp_multicast"}, r"interface \(-i\)"),
+                                         ({"channel": "vcan0", "bus_kwargs": {"port": 1}},
+                                          r"channel \(-c\), bus_kwargs \(--bus-kwargs, -b, --fd\)")])
 def test_a_bus_or_capture_asked_for_with_the_ecu_in_process_is_refused(asked, says):
     # the run had no bus: it drove without a word and wrote no can.blf
     with pytest.raises(ConfigError, match=rf"^ecu 'inprocess' has no bus and captures nothing: {says} would be"):

@@ -167,10 +167,10 @@ def test_a_run_has_an_effective_regime_from_its_preset_and_knobs(tmp_path):
     assert build_config(None, weights="w", regime="paper").weights_folder() == "w"
     with pytest.raises(ConfigError, match=r"^command line: --regime: unknown regime 'fast'"):
         build_config(None, regime="fast")
-    with pytest.raises(ConfigError, match=r"^command line: --ecu-max-decel must be a finite number in \[0, 20\]"):
+    with pytest.raises(ConfigError, match=r"^command line: --ecu-max-decel must be a finite number in \(0, 20\]"):
         build_config(None, ecu_max_decel=math.nan)
     config = _file(tmp_path, "regime: paper\ngrip: 9\n", "run.yaml")
-    with pytest.raises(ConfigError, match=rf"^{config}:2: grip must be a finite number in \[0, 2\], got 9.0$"):
+    with pytest.raises(ConfigError, match=rf"^{config}:2: grip must be a finite number in \(0, 2\], got 9.0$"):
         build_config(config)
     bad = _file(tmp_path, _one_regime(**{"grip: 0.6": "grip: 0"}))
     with pytest.raises(ConfigError, match=rf"^{bad}:\d+: mine.grip must be"):
@@ -179,8 +179,8 @@ def test_a_run_has_an_effective_regime_from_its_preset_and_knobs(tmp_path):
 
 @pytest.mark.parametrize("args, says", [
     (["--regime", "fastest"], "error: command line: --regime: unknown regime 'fastest' (presets: robust, paper"),
-    (["--ecu-max-decel", "nan"], "error: command line: --ecu-max-decel must be a finite number in [0, 20] m/s^2"),
-    (["--grip", "-1"], "error: command line: --grip must be a finite number in [0, 2], got -1.0"),
+    (["--ecu-max-decel", "nan"], "error: command line: --ecu-max-decel must be a finite number in (0, 20] m/s^2"),
+    (["--grip", "-1"], "error: command line: --grip must be a finite number in (0, 2], got -1.0"),
 ])
 def test_bad_regime_flags_of_a_run_are_one_line_and_exit_2(tmp_path, args, says):
     import subprocess

@@ -59,7 +59,7 @@ def test_strategy_is_the_one_list_of_strategies():
     from bench.evaluation.report import ORDER
 
     assert not hasattr(run_config, "STRATEGIES")
-    assert _strategies("all", RunConfig()) == list(Strategy)
+    assert _strategies("all", RunConfig(), False) == list(Strategy)
     assert [a.strategy for a in default_arms()] == list(Strategy)
     assert ORDER == tuple(s.value for s in Strategy)
 

@@ -86,3 +86,20 @@ def test_a_run_prepared_in_a_used_folder_removes_the_earlier_runs_files_and_noth
     prepare(RunConfig(layout="loop", out=str(folder)))
     assert sorted(p.name for p in folder.iterdir()) == sorted(["notes.txt", "loop.xodr", "route.json", "route.png"])
     assert (folder / "route.json").read_text() != "an earlier run's\n"
+
+
+@pytest.mark.parametrize("config", [{"layout": "loop", "route": "nosuch"}, {"layout": "nosuch-layout"},
+                                    {"layout": str(Path(__file__).parents[1] / "track_tiles/fixtures/islands.yaml"), "route": "across"}])
+def test_a_run_refused_before_it_starts_keeps_the_earlier_runs_files(tmp_path, config):
+    """An unknown route, a missing layout, an unreachable goal: the earlier run stays whole."""
+    from bench.drive.run import prepare
+    from bench.drive.run_folder import WRITTEN
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    for name in (*WRITTEN, "paper.xodr"):
+        (folder / name).write_text("an earlier run's\n")
+    before = {p.name: p.read_text() for p in folder.iterdir()}
+    with pytest.raises(Exception):
+        prepare(RunConfig(out=str(folder), **config))
+    assert {p.name: p.read_text() for p in folder.iterdir()} == before

@@ -24,6 +24,7 @@ from selector.behavior_selector import BehaviorSelector, SelectorState, rerouted
 from selector.behaviors import Behavior
 from selector.config_checks import ConfigError
 from selector.interface import VehicleState
+from selector.route import UnreachableError
 from selector.route_planner import RoutePlanner
 from selector.route_requests import (RequestResult, RouteRejectReason, RouteRequest, RouteState, decide,
                                      stopping_distance)
@@ -260,7 +261,7 @@ def test_the_planner_refuses_through_lanes_that_do_not_follow_the_start(paper):
     layout, planner, start = paper
     route = _service(paper)[1]
     far = route.pieces[-1]
-    with pytest.raises(ValueError, match="do not follow"):
+    with pytest.raises(UnreachableError, match="do not follow"):  # a RoutingError: decide() answers UNREACHABLE
         planner.plan(start, (float(route.x[-1]), float(route.y[-1])),
                      through=[(far.road_id, far.section_index, far.lane_id)])
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path as FsPath
 
 import pytest
 
@@ -194,17 +195,7 @@ def test_a_key_given_twice_anywhere_is_one_problem_naming_its_line():
     assert "t.yaml:10: `start` is given twice (first on line 8)" in str(_error(text))
 
 
-ISLANDS = """\
-name: islands
-tiles: |
-  C:0   S:0  C:270 .  C:0   S:0  C:270
-  S:90  .    S:90  .  S:90  .    S:90
-  C:90  S:0  C:180 .  C:90  S:0  C:180
-routes:
-  across: {start: {cell: [1, 2], heading: E}, goal: {cell: [1, 6], heading: E}}
-  round: {start: {cell: [1, 2], heading: E}, goal: {cell: [3, 2], heading: W}}
-  back: {start: {cell: [1, 6], heading: E}, goal: {cell: [3, 6], heading: W}}
-"""
+ISLANDS = (FsPath(__file__).parent / "fixtures" / "islands.yaml").read_text()  # two loops, a route across
 
 
 def test_validate_names_a_route_whose_goal_lies_on_another_part_of_the_track(tmp_path, capsys):

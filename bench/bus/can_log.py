@@ -88,6 +88,9 @@ def read_candump(path: str | Path) -> list[can.Message]:
 def read_log(path: str | Path) -> list[can.Message]:
     """Every frame of a log: `.log` with line-numbered errors, other formats through `can.LogReader`."""
     path = Path(path)
+    if path.is_dir():  # a run folder, most likely: its log is can.log in it
+        hint = f" (its log: {path / 'can.log'})" if (path / "can.log").is_file() else ""
+        raise LogFormatError(f"{path}: a folder, not a CAN log{hint}")
     if not path.is_file():
         raise LogFormatError(f"{path}: no such file")
     if path.suffix.lower() == ".log":

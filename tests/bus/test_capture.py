@@ -435,6 +435,10 @@ def test_read_candump_accepts_what_candump_writes_and_names_bad_lines(tmp_path):
             read_log(bad)
     with pytest.raises(LogFormatError, match="no such file"):
         read_log(tmp_path / "missing.log")
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "can.log").write_text("(0.5) vcan0 7FF#\n")
+    with pytest.raises(LogFormatError, match=rf"^{tmp_path / 'run'}: a folder, not a CAN log \(its log: .*can.log\)$"):
+        read_log(tmp_path / "run")  # it said "no such file"
 
 
 def test_select_frames_by_id():

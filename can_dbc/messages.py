@@ -88,6 +88,7 @@ class RouteRejectReason(enum.IntEnum):
     UNREACHABLE = 2
     VEHICLE_OFF_ROAD = 3
     GOAL_TOO_CLOSE = 4
+    GOAL_IN_MANOEUVRE = 5
 
 
 # ----------------------------------------------------------------------------- the frames

@@ -17,7 +17,11 @@ Rules (the reason codes are the DBC's RouteStatus.RouteRejectReason):
   * no lane path from the car's lane to the goal's -> UNREACHABLE;
   * the route is shorter than the car needs to stop from its speed (v^2 / (2 decel) plus a
     margin) -> GOAL_TOO_CLOSE: accepting it would mean overshooting the goal, so the car keeps
-    its route and the command centre may ask for a goal further on.
+    its route and the command centre may ask for a goal further on;
+  * the route ends inside a junction or a sharp bend (centreline curvature at the goal at least
+    1 / turn_max_radius, the planner's turn rule) -> GOAL_IN_MANOEUVRE: the car would stop in
+    the middle of a manoeuvre, where the Stop network was never trained (as a layout's routes
+    end on straight mats).
 Pure: a function of the planner (an immutable map query), the request and the vehicle state.
 Which requests reach `decide` (E2E checks, repetitions of the request last answered) is the
 receiver's business (`bench.nodes.route_link`).
@@ -29,10 +33,12 @@ import enum
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from .route import OffRoadError, Route, UnreachableError
 
 __all__ = ["Anchor", "RequestResult", "RouteDecision", "RouteRejectReason", "RouteRequest", "RouteState",
-           "decide", "stopping_distance"]
+           "decide", "manoeuvre_at_goal", "stopping_distance"]
 
 #: Added to the braking distance before a route counts as long enough to stop on (m): the
 #: speed loop's lag and the 20 ms command cycle.
@@ -55,6 +61,7 @@ class RouteRejectReason(enum.IntEnum):
     UNREACHABLE = 2
     VEHICLE_OFF_ROAD = 3
     GOAL_TOO_CLOSE = 4
+    GOAL_IN_MANOEUVRE = 5
 
 
 class RouteState(enum.IntEnum):
@@ -121,6 +128,26 @@ class Anchor:
     through: tuple[tuple[str, int, int], ...] = ()
 
 
+#: The stretch before the goal over which its curvature is measured (m): the last few points.
+GOAL_CURVATURE_SPAN = 0.05
+
+
+def manoeuvre_at_goal(route: Route) -> str | None:
+    """Where the route's goal lies if it is inside a junction or a sharp bend ("inside junction
+    4", "in a bend of radius 0.45 m"), None on a straight or gentle lane."""
+    last = route.pieces[-1]
+    if last.junction_id is not None:
+        return f"inside junction {last.junction_id}"
+    s, heading = np.asarray(route.s), np.unwrap(np.asarray(route.heading))
+    near = s >= s[-1] - GOAL_CURVATURE_SPAN
+    if near.sum() < 2 or s[-1] - s[near][0] <= 0:
+        return None
+    curvature = abs(float(heading[near][-1] - heading[near][0])) / float(s[-1] - s[near][0])
+    if curvature >= 1.0 / route.turn_max_radius:
+        return f"in a bend of radius {1.0 / curvature:.2f} m"
+    return None
+
+
 def decide(planner, request: RouteRequest, pose: tuple[float, float, float], speed: float, *,
            decel: float, margin: float = STOP_MARGIN, on_lane: tuple[str, int, int] | None = None,
            anchor: Anchor | None = None) -> RouteDecision:
@@ -146,6 +173,9 @@ def decide(planner, request: RouteRequest, pose: tuple[float, float, float], spe
         return rejected(reason, str(exc))
     except UnreachableError as exc:
         return rejected(RouteRejectReason.UNREACHABLE, str(exc))
+    if (where := manoeuvre_at_goal(route)) is not None:
+        return rejected(RouteRejectReason.GOAL_IN_MANOEUVRE, f"the goal lies {where}: a route ends on a lane "
+                                                             "outside junctions and sharp bends")
     need = stopping_distance(speed, decel, margin)
     ahead = route.length - (anchor.behind if anchor is not None else 0.0)
     if ahead < need:

@@ -74,7 +74,7 @@ RANGES = {  # physical [min, max] from the brief
     "EcuMode": (0, 3), "EcuState": (0, 3), "FaultFlags": (0, 15), "RejectReason": (0, 7),
     "RejectCount": (0, 2**32 - 1), "ArmRequest": (0, 1), "ClockMode": (0, 1),
     "RequestId": (1, 255), "GoalX": (-32, 32), "GoalY": (-32, 32), "RouteState": (0, 3),
-    "AnsweredRequestId": (0, 255), "RequestResult": (0, 2), "RouteRejectReason": (0, 4),
+    "AnsweredRequestId": (0, 255), "RequestResult": (0, 2), "RouteRejectReason": (0, 5),
     "DistanceToGoal": (0, 655.35), "InstructionsLeft": (0, 255),
 }
 NAMES = list(LAYOUT)

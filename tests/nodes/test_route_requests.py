@@ -53,9 +53,10 @@ def paper(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def two_rings(tmp_path_factory):
-    """Two rings of sharp turns that no road joins."""
+    """Two rings of sharp turns and straights that no road joins."""
     layout = parse_layout("name: two_rings\ndescription: two rings no road joins\ntiles: |\n"
-                          "  C:0   C:270  .  C:0   C:270\n  C:90  C:180  .  C:90  C:180\n")
+                          "  C:0   S:0  C:270 .  C:0   S:0  C:270\n  S:90  .    S:90  .  S:90  .    S:90\n"
+                          "  C:90  S:0  C:180 .  C:90  S:0  C:180\n")
     path = write_opendrive(layout, tmp_path_factory.mktemp("rings") / "rings.xodr", date="2026-01-01")
     return RoutePlanner.from_file(path)
 
@@ -95,14 +96,30 @@ def test_rejects_when_the_car_is_on_no_lane(paper):
 
 
 def test_rejects_an_unreachable_goal(two_rings):
-    car = _lane_pose(two_rings, (0.0, 2.0))
-    other_ring = _lane_pose(two_rings, (3.0, 5.0))[:2]
+    car = _lane_pose(two_rings, (0.0, 3.0))
+    other_ring = _lane_pose(two_rings, (4.0, 7.0))[:2]
     d = decide(two_rings, RouteRequest(9, other_ring), car, speed=0.5, decel=1.5)
     assert d.reason is RouteRejectReason.UNREACHABLE, d.detail
-    across = max(((float(n.x[len(n.x) // 2]), float(n.y[len(n.y) // 2])) for n in two_rings.lane_graph.lanes.values()
-                  if n.x.max() <= 2.0), key=lambda p: math.hypot(p[0] - car[0], p[1] - car[1]))
+    straight = [n for n in two_rings.lane_graph.lanes.values()  # a goal in a bend is GOAL_IN_MANOEUVRE
+                if n.x.max() <= 3.0 and np.ptp(np.unwrap(np.arctan2(np.diff(n.y), np.diff(n.x)))) < 1e-6]
+    across = max(((float(n.x[len(n.x) // 2]), float(n.y[len(n.y) // 2])) for n in straight),
+                 key=lambda p: math.hypot(p[0] - car[0], p[1] - car[1]))
     same_ring = decide(two_rings, RouteRequest(9, across), car, speed=0.5, decel=1.5)
     assert same_ring.accepted, same_ring.detail  # the other side of its own ring
+
+
+@pytest.mark.parametrize("goal, where", [((4.5, 2.5), "inside junction"),  # the middle of the 4-way crossing
+                                         ((0.65, 7.65), "in a bend of radius 0.60 m"),  # the north-west curve mat
+                                         ((8.9, 1.2), None)])  # the large curve: Follow Lane's, a goal is fine
+def test_rejects_a_goal_inside_a_junction_or_a_sharp_bend(paper, goal, where):
+    """The car stopped in the middle of the crossing (Stop handed a car in a manoeuvre it was never
+    trained on); a layout's own routes must end on straight mats, and so must a requested one."""
+    _, planner, start = paper
+    d = decide(planner, RouteRequest(3, goal), start, speed=0.0, decel=1.5)
+    if where is None:
+        assert d.accepted, d.detail
+    else:
+        assert d.reason is RouteRejectReason.GOAL_IN_MANOEUVRE and where in d.detail, d.detail
 
 
 def test_rejects_a_goal_closer_than_the_car_can_stop(paper):

@@ -10,7 +10,8 @@ same class): `PROG: error: MESSAGE` on stderr, exit code 2; `--help` is unchange
     parser = OneLineErrorParser(prog="python -m bench ecu-check", description=...)
 
 It lives in `selector/config_checks.py` beside the project's other input checks, so that the entry
-points outside bench/ (nets, track_tiles, can_dbc, the route planner) use the same one.
+points outside bench/ (nets, track_tiles, the route planner) use the same one (can_dbc imports no
+project package: `generate_c.py` has its own copy).
 """
 
 from __future__ import annotations

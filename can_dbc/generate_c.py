@@ -23,16 +23,16 @@ The DBC is first loaded with `can_dbc.codec.Codec`, so a DBC that breaks the ben
 
 from __future__ import annotations
 
+import argparse
 import re
 import shutil
 import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 from cantools.database.can.c_source import camel_to_snake_case
-
-from selector.config_checks import OneLineErrorParser  # bad input is one line, as everywhere
 
 from .codec import DEFAULT_DBC_PATH, Codec, DbcError, load_codec
 
@@ -150,6 +150,14 @@ def generate(out: str | Path = DEFAULT_OUT, dbc_path: str | Path = DEFAULT_DBC_P
         copied.append(Path(shutil.copyfile(HAND_WRITTEN / file, out / file)))
     files = (*generated, ids, *copied)
     return GeneratedC(out, name, node, files, tuple(p for p in files if p.suffix == ".c"))
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """Bad input is one line `PROG: error: ...` and exit 2, as every entry point's (the project's
+    parser is selector.config_checks.OneLineErrorParser; can_dbc imports no project package)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m can_dbc.generate_c") -> int:

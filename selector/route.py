@@ -27,6 +27,7 @@ __all__ = [
     "RoutePiece",
     "RoutingError",
     "project_onto_polyline",
+    "project_points_onto_polyline",
     "wrap_angle",
 ]
 
@@ -155,8 +156,12 @@ class Route:
 
     def piece_at(self, s: float) -> RoutePiece:
         """The piece that contains route distance ``s`` (clamped to the route)."""
+        return self.pieces[self.piece_number_at(s)]
+
+    def piece_number_at(self, s: float) -> int:
+        """The index in ``pieces`` of the piece that contains route distance ``s`` (clamped)."""
         i = int(np.searchsorted(self.s, min(max(s, 0.0), self.length), side="right")) - 1
-        return self.pieces[int(self.piece_index[min(max(i, 0), len(self.s) - 1)])]
+        return int(self.piece_index[min(max(i, 0), len(self.s) - 1)])
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -227,9 +232,30 @@ def project_onto_polyline(
     d2 = dx * dx + dy * dy
     if allowed is not None:
         d2 = np.where(allowed, d2, np.inf)
-    i = lo + int(d2.argmin())
+    return _refined(float(px), float(py), lo + int(d2.argmin()), x, y, s, heading, lo, hi)
+
+
+def project_points_onto_polyline(points: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray,
+                                 heading: np.ndarray, lo: int = 0, hi: int | None = None) -> list[PolylineProjection]:
+    """`project_onto_polyline` of each (px, py) row of `points` on one window, the nearest samples
+    found in one array operation (the wheels of the car, every control cycle); the same results."""
+    hi = len(x) if hi is None else min(hi, len(x))
+    lo = max(lo, 0)
+    if hi - lo < 1:
+        raise ValueError("empty polyline window")
+    points = np.asarray(points, dtype=float)
+    dx = x[lo:hi] - points[:, :1]
+    dy = y[lo:hi] - points[:, 1:2]
+    nearest = (dx * dx + dy * dy).argmin(axis=1)
+    return [_refined(float(px), float(py), lo + int(i), x, y, s, heading, lo, hi)
+            for (px, py), i in zip(points.tolist(), nearest.tolist())]
+
+
+def _refined(px: float, py: float, i: int, x: np.ndarray, y: np.ndarray, s: np.ndarray, heading: np.ndarray,
+             lo: int, hi: int) -> PolylineProjection:
+    """The exact foot of (px, py) on the two segments beside its nearest sample `i`."""
+    n = len(x)
     # From here on scalars: Python floats (`item`), the same IEEE arithmetic as numpy's scalars, faster.
-    px, py = float(px), float(py)
     best: tuple[float, int, float] | None = None  # (squared distance, segment start, fraction)
     for j in (i - 1, i):
         if j < lo or j + 1 >= hi:

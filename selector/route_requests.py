@@ -138,11 +138,11 @@ def manoeuvre_at_goal(route: Route) -> str | None:
     last = route.pieces[-1]
     if last.junction_id is not None:
         return f"inside junction {last.junction_id}"
-    s, heading = np.asarray(route.s), np.unwrap(np.asarray(route.heading))
-    near = s >= s[-1] - GOAL_CURVATURE_SPAN
-    if near.sum() < 2 or s[-1] - s[near][0] <= 0:
+    first = int(np.searchsorted(route.s, route.s[-1] - GOAL_CURVATURE_SPAN))  # the last few samples
+    s, heading = route.s[first:], np.unwrap(route.heading[first:])
+    if len(s) < 2 or s[-1] - s[0] <= 0:
         return None
-    curvature = abs(float(heading[near][-1] - heading[near][0])) / float(s[-1] - s[near][0])
+    curvature = abs(float(heading[-1] - heading[0])) / float(s[-1] - s[0])
     if curvature >= 1.0 / route.turn_max_radius:
         return f"in a bend of radius {1.0 / curvature:.2f} m"
     return None

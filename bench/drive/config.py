@@ -96,6 +96,7 @@ RUN_RANGES = {
     "grip": "[0, 2]",
     "rt_priority": "[0, 98]",
 }
+REGIME_KNOBS = ("ecu_max_decel", "ecu_max_accel", "grip", "turn_distance")  # 0 in RunConfig: the regime's value
 WEIGHTS_ROOT = "nets/weights"  # the shipped weights, one folder per regime preset
 
 
@@ -323,9 +324,6 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
             values[key] = _typed(key, value, getattr(defaults, key), "command line")
             _not_zero(key, values[key], "command line")
     return RunConfig(**values)
-
-
-REGIME_KNOBS = ("ecu_max_decel", "ecu_max_accel", "grip", "turn_distance")  # 0 in RunConfig: the regime's value
 
 
 def _not_zero(key: str, value: Any, where: str) -> None:

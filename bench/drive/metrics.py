@@ -63,7 +63,7 @@ import numpy as np
 
 from selector.behaviors import Behavior
 from selector.interface import EntryInterface, VehicleState
-from selector.route import Route, project_onto_polyline
+from selector.route import Route, project_points_onto_polyline
 from selector.route_tracker import RouteProgress
 from track_tiles.spec import DEFAULT_SPEC, TrackSpec
 from vehicle_urdf.car_spec import G, CarSpec
@@ -182,8 +182,8 @@ def wheel_lateral_offsets(route: Route, s: float, wheels_xy: np.ndarray) -> np.n
     curves, and one normal at the car's reference point misplaces the front wheels by centimetres."""
     lo = max(int(route.s.searchsorted(s - WHEEL_REACH)) - 1, 0)
     hi = int(route.s.searchsorted(s + WHEEL_REACH)) + 1
-    return np.array([project_onto_polyline(float(x), float(y), route.x, route.y, route.s, route.heading, lo, hi).lateral
-                     for x, y in np.asarray(wheels_xy)])
+    return np.array([foot.lateral for foot in project_points_onto_polyline(wheels_xy, route.x, route.y, route.s,
+                                                                            route.heading, lo, hi)])
 
 
 @dataclass

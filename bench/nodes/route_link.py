@@ -50,8 +50,7 @@ def anchor_for(route: Route, progress: RouteProgress | None) -> Anchor | None:
         return None
     i = min(int(np.searchsorted(route.s, ins.s_start)), len(route.s) - 1)
     pose = (float(route.x[i]), float(route.y[i]), float(route.heading[i]))
-    first, now = (int(route.piece_index[min(int(np.searchsorted(route.s, at, side="right")) - 1, len(route.s) - 1)])
-                  for at in (float(route.s[i]), s))
+    first, now = route.piece_number_at(float(route.s[i])), route.piece_number_at(s)
     through = tuple((p.road_id, p.section_index, p.lane_id) for p in route.pieces[first + 1:now + 1])
     return Anchor(pose, s - float(route.s[i]), _lane_at(route, float(route.s[i])), through)
 

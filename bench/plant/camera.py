@@ -168,7 +168,16 @@ class TinyRendererCamera:
             lightAmbientCoeff=lighting.ambient, lightDiffuseCoeff=lighting.diffuse,
             lightSpecularCoeff=lighting.specular, flags=p.ER_NO_SEGMENTATION_MASK,
             physicsClientId=self.client)
-        return np.ascontiguousarray(np.reshape(np.asarray(rgba, dtype=np.uint8), (h, w, 4))[:, :, :3])
+        return rgb_of_rgba(np.reshape(np.asarray(rgba, dtype=np.uint8), (-1, 4))).reshape(h, w, 3)
+
+
+def rgb_of_rgba(rgba: np.ndarray) -> np.ndarray:
+    """(N, 3) contiguous copy of an (N, 4) uint8 array's first three channels, channel by
+    channel: numpy's copy of the (N, 3) slice itself is about 6x slower (a strided 3-byte loop)."""
+    out = np.empty((rgba.shape[0], 3), np.uint8)
+    for c in range(3):
+        out[:, c] = rgba[:, c]
+    return out
 
 
 class HomographyCamera:
@@ -211,6 +220,14 @@ class HomographyCamera:
             sub[..., 2] -= dr.ravel() / f
             rays = sub
         self._rays = rays.reshape(-1, 3)
+        # Per image row, the corners of the box its rays span: a ray's world z is linear in its
+        # camera-frame direction, so a row whose corners all point above the horizon has no ray
+        # that meets the ground, and `render` leaves it out (sky: the same pixels, less work).
+        by_row = rays.reshape(pinhole.height, -1, 3)
+        lo, hi = by_row.min(axis=1), by_row.max(axis=1)  # (H, 3)
+        self._row_corners = np.stack([np.where(np.array(m, bool), hi, lo) for m in np.ndindex(2, 2, 2)],
+                                     axis=1)  # (H, 8, 3)
+        self._rays_per_row = by_row.shape[1]
         # The texture's texels row by row, then the surround's (grass), each RGB in one 32-bit word
         # (the fourth byte 0): a frame's texels are one lookup per pixel in it.
         texels = np.zeros((self.texture.shape[0] * self.texture.shape[1] + 1, 4), np.uint8)
@@ -249,15 +266,39 @@ class HomographyCamera:
     def render(self, eye: np.ndarray, rotation: np.ndarray, lighting: Lighting,
                tint: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np.ndarray:
         h, w = self.pinhole.height, self.pinhole.width
-        d = self._rays @ rotation.T  # world ray directions
+        lit = np.full(self._rays.shape[0], self._sky, np.uint32)
+        first, last = self._ground_rows(rotation)
+        if first < last:
+            per_row = self._rays_per_row
+            lit[first * per_row:last * per_row] = self._ground(self._rays[first * per_row:last * per_row],
+                                                                eye, rotation, lighting, tint)
+        out = rgb_of_rgba(lit.view(np.uint8).reshape(-1, 4))
+        if self.supersample > 1:
+            out = out.reshape(h, w, -1, 3).astype(np.float32).mean(axis=2).round().astype(np.uint8)
+        return out.reshape(h, w, 3)
+
+    GROUND_MARGIN = 1e-9  # world z of a ray direction: far above the rounding of the corners' test
+
+    def _ground_rows(self, rotation: np.ndarray) -> tuple[int, int]:
+        """[first, last) image rows that may see the ground under `rotation` (the rows whose
+        rays' box has a corner pointing below the horizon; a contiguous band, as the rows' z is)."""
+        low = (self._row_corners @ rotation[2]).min(axis=1) < self.GROUND_MARGIN
+        rows = np.flatnonzero(low)
+        return (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 0)
+
+    def _ground(self, rays: np.ndarray, eye: np.ndarray, rotation: np.ndarray, lighting: Lighting,
+                tint: tuple[float, float, float]) -> np.ndarray:
+        """The lit texel word of each of `rays` (camera frame): ground, grass or sky."""
+        d = rays @ rotation.T  # world ray directions
         dz = d[:, 2]
-        hit = dz < -1e-12
-        t = np.where(hit, -eye[2] / np.where(hit, dz, -1.0), np.inf)
-        px = eye[0] + t * d[:, 0]
-        py = eye[1] + t * d[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):  # rays that miss the ground: masked out below
+            t = -eye[2] / dz
+            px = eye[0] + t * d[:, 0]
+            py = eye[1] + t * d[:, 1]
         # Depth along the optical axis (x component of the camera-frame ray is 1): the far clip.
         s = self.surround_m
-        hit &= (t <= self.config.far) & (px >= -s) & (px <= self.size_x + s) & (py >= -s) & (py <= self.size_y + s)
+        hit = (dz < -1e-12) & (t <= self.config.far) & (px >= -s) & (px <= self.size_x + s) & (py >= -s) \
+            & (py <= self.size_y + s)
         tex_h, tex_w = self.texture.shape[:2]
         u = px / self.size_x
         v = py / self.size_y
@@ -272,7 +313,4 @@ class HomographyCamera:
         lit |= green.take((texel >> 8) & 0xFF)
         lit |= blue.take((texel >> 16) & 0xFF)
         lit[~hit] = self._sky
-        out = lit.view(np.uint8).reshape(-1, 4)[:, :3]
-        if self.supersample > 1:
-            out = out.reshape(h, w, -1, 3).astype(np.float32).mean(axis=2).round().astype(np.uint8)
-        return np.ascontiguousarray(out.reshape(h, w, 3))
+        return lit

@@ -419,6 +419,39 @@ def test_homography_frames_equal_the_per_frame_lit_render_bit_for_bit(homography
     assert compared == 48 and sky > 5 and beyond > 3  # the cases were in view
 
 
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))  # uniform over the rotations and reflections (QR alone is not)
+    return q if np.linalg.det(q) > 0 else q * np.array([-1.0, 1.0, 1.0])
+
+
+def test_homography_rows_that_cannot_see_the_ground_are_left_out_with_the_same_pixels(homography_plant):
+    """`render` computes only the band of rows whose rays may meet the ground: under any camera
+    rotation (rolled, upside down, looking up: the band at the top, the bottom, nowhere or
+    everywhere) and with supersampling, the frame is the full computation's (`todays_path`)."""
+    from bench.benchmarks.lockstep.todays_path import render_homography
+    from bench.plant.camera import HomographyCamera, Lighting
+
+    pl = homography_plant
+    rng = np.random.default_rng(21)
+    light = Lighting()
+    cams = [pl._camera, HomographyCamera(Pinhole(40, 30, CAR.camera_vfov), pl.config.camera, pl._camera.texture,
+                                         pl.size_m, (200, 0, 200), 0.5, supersample=2)]
+    bands = {"none": 0, "top": 0, "bottom": 0, "all": 0}
+    for i in range(160):
+        rot = _random_rotation(rng)
+        eye = np.array([rng.uniform(-1.0, pl.size_m[0] + 1.0), rng.uniform(-1.0, pl.size_m[1] + 1.0),
+                        rng.uniform(0.0, 1.0)])
+        for cam in cams:
+            assert np.array_equal(cam.render(eye, rot, light), render_homography(cam, eye, rot, light)), i
+            first, last = cam._ground_rows(rot)
+            h = cam.pinhole.height
+            assert first == 0 or last == h or first == last  # the rows' z is monotonic: no band in the middle
+            bands["none" if first == last else "all" if (first, last) == (0, h) else
+                  "bottom" if last == h else "top"] += 1
+    assert min(bands.values()) > 0, bands  # every kind of band was met
+
+
 def test_domain_randomisation_is_off_by_default_and_seeded():
     dr = DomainRandomisation(enabled=True)
     with Plant(LOOP) as base, Plant(LOOP, PlantConfig(seed=5, randomisation=dr)) as a, \

@@ -10,12 +10,17 @@ that names the file that could not be written and why.
   (under python-can's `CanutilsLogWriter`, which writes each frame with one `write()`) and
   `series.csv` (under `csv.writer`, one `write()` per row).
 - `writing(path)`: turns an `OSError` of writing `path` into `OutputError(path, cause)`.
+- `HeldCtrlC`: Ctrl-C (SIGINT) held while a run drives and writes its results: the drive loop asks
+  `pressed` every cycle and ends as on a KeyboardInterrupt, and the files after it are written
+  whole however often Ctrl-C comes (a second one in the wind-down used to cut the summary off).
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import tempfile
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -117,3 +122,36 @@ class WholeLineFile:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class HeldCtrlC:
+    """SIGINT held inside the `with`: counted in `pressed`, never raised, for the caller to act on
+    where it can (the drive loop, once per cycle; after the results are written). Nested, the inner
+    one shares the outer's count. Outside the main thread, or where SIGINT is not Python's default
+    handler (ignored in a campaign's workers), it changes nothing and `pressed` stays 0."""
+
+    def __init__(self) -> None:
+        self._pressed = 0
+        self._outer: HeldCtrlC | None = None
+        self._previous = None
+
+    @property
+    def pressed(self) -> int:
+        return self._outer.pressed if self._outer is not None else self._pressed
+
+    def _on_sigint(self, signum, frame) -> None:
+        self._pressed += 1
+
+    def __enter__(self) -> HeldCtrlC:
+        if threading.current_thread() is threading.main_thread():
+            current = signal.getsignal(signal.SIGINT)
+            if getattr(current, "__self__", None).__class__ is HeldCtrlC:
+                self._outer = current.__self__
+            elif current is signal.default_int_handler:
+                self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None

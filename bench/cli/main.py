@@ -26,7 +26,7 @@ from track_tiles.layout import LayoutError
 from bench.bus.capture import OnCaptureLoss
 from bench.bus.selection import add_bus_arguments, probe_bus
 from bench.drive.config import Clock, EcuKind, Figures, PilotKind, RunConfig, build_config, file_keys
-from bench.output import OutputError, check_writable, writing
+from bench.output import HeldCtrlC, OutputError, check_writable, writing
 
 from bench.arguments import OneLineErrorParser
 
@@ -129,7 +129,7 @@ def _interrupted_line(stopped: KeyboardInterrupt, label: str, out: Path, ran: bo
         t = next((e.t for e in run.result.events if e.kind is EventKind.INTERRUPTED), run.result.summary.duration)
         when = f"at t={t:.2f} s"
     else:
-        when = f"before the drive of {label}"
+        when = f"before the drive of {label}" if label else "after the last drive"
     return (f"interrupted {when}; " + (f"wrote {', '.join(wrote)}" if wrote else "nothing had run")
             + (f" (not written: {', '.join(missing)})" if missing else ""))
 
@@ -206,76 +206,84 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(format_route(first.route))
     where = {EcuKind.EMULATOR: "over the CAN bus to the actuator-emulator process",
              EcuKind.EXTERNAL: "over the CAN bus to the external ECU", EcuKind.INPROCESS: "ECU in process"}[base.ecu]
-    ran: dict[str | None, list[Path]] = {}  # per preset, run folders with results, however the runs ended
-    stopped: KeyboardInterrupt | RunOutputError | None = None
-    label = ""
-    succeeded: list[bool] = []
-    width = max([14] + [len(_label(p if several else None, c)) for p, configs in plan for c in configs])
-    for preset, configs in plan:
-        if preset is not None:
-            print(f"preset   {preset}" + (f" -> {_shown(Path(configs[0].out).parent)}/" if several and not expert
-                                          else ""), flush=True)
-        regime = configs[0].effective_regime()
-        print(f"regime   {regime.name}: Follow Lane {regime.cruise_speed:g} m/s, turns {regime.turn_speed:g}, "
-              f"crossings {regime.cross_speed:g}; ECU {regime.ecu_max_accel:g} / {regime.ecu_max_decel:g} m/s^2, "
-              f"{regime.ecu_max_steer_rate:g} rad/s; grip {regime.grip:g}", flush=True)
-        if expert:
-            print(f"driving  the route with the expert driver on the PyBullet plant, {base.clock.value}, {where} ...",
-                  flush=True)
-        else:
-            print(f"driving  the route with the behaviour networks ({_shown(Path(configs[0].weights_folder()))}) "
-                  f"chosen by the "
-                  f"Behavior Selector, {len(configs)} strateg{'y' if len(configs) == 1 else 'ies'} "
-                  f"({', '.join(c.strategy.value for c in configs)}), {base.clock.value}, {where}", flush=True)
-        for config in configs:
-            label = _label(preset if several else None, config)
-            t0 = time.perf_counter()
-            try:
-                run = first if config is plan[0][1][0] else prepare(config)
-                driven = drive_configured(config, run, log=lambda line: print(f"  {line}", flush=True),
-                                          progress=label)
-            except KeyboardInterrupt as exc:  # in a drive (RunInterrupted: its results are written) or before one
-                stopped = exc
-                if isinstance(exc, RunInterrupted):
-                    ran.setdefault(preset, []).append(Path(config.out))
+    # From here Ctrl-C is held (bench.output.HeldCtrlC): a drive ends at its next cycle, and what ran is
+    # written whole however often it comes; between the drives it stops the run.
+    with HeldCtrlC() as ctrl_c:
+        ran: dict[str | None, list[Path]] = {}  # per preset, run folders with results, however the runs ended
+        stopped: KeyboardInterrupt | RunOutputError | None = None
+        label = ""
+        succeeded: list[bool] = []
+        width = max([14] + [len(_label(p if several else None, c)) for p, configs in plan for c in configs])
+        for preset, configs in plan:
+            if preset is not None:
+                print(f"preset   {preset}" + (f" -> {_shown(Path(configs[0].out).parent)}/" if several and not expert
+                                              else ""), flush=True)
+            regime = configs[0].effective_regime()
+            print(f"regime   {regime.name}: Follow Lane {regime.cruise_speed:g} m/s, turns {regime.turn_speed:g}, "
+                  f"crossings {regime.cross_speed:g}; ECU {regime.ecu_max_accel:g} / {regime.ecu_max_decel:g} m/s^2, "
+                  f"{regime.ecu_max_steer_rate:g} rad/s; grip {regime.grip:g}", flush=True)
+            if expert:
+                print(f"driving  the route with the expert driver on the PyBullet plant, {base.clock.value}, {where} ...",
+                      flush=True)
+            else:
+                print(f"driving  the route with the behaviour networks ({_shown(Path(configs[0].weights_folder()))}) "
+                      f"chosen by the "
+                      f"Behavior Selector, {len(configs)} strateg{'y' if len(configs) == 1 else 'ies'} "
+                      f"({', '.join(c.strategy.value for c in configs)}), {base.clock.value}, {where}", flush=True)
+            for config in configs:
+                label = _label(preset if several else None, config)
+                if ctrl_c.pressed:
+                    stopped = KeyboardInterrupt()
+                    break
+                t0 = time.perf_counter()
+                try:
+                    run = first if config is plan[0][1][0] else prepare(config)
+                    driven = drive_configured(config, run, log=lambda line: print(f"  {line}", flush=True),
+                                              progress=label)
+                except KeyboardInterrupt as exc:  # in a drive (RunInterrupted: its results are written) or before one
+                    stopped = exc
+                    if isinstance(exc, RunInterrupted):
+                        ran.setdefault(preset, []).append(Path(config.out))
+                    break
+                except OutputError as exc:
+                    stopped = exc if isinstance(exc, RunOutputError) else RunOutputError(exc, None)
+                    if stopped.run is not None:
+                        ran.setdefault(preset, []).append(Path(config.out))
+                    break
+                wall = time.perf_counter() - t0
+                ran.setdefault(preset, []).append(Path(config.out))
+                for e in driven.result.events:
+                    if e.kind in (EventKind.ROUTE_ACCEPTED, EventKind.ROUTE_REJECTED):
+                        print(f"  routes   t={e.t:.2f} s {e.kind.value.split('_')[1]}: {e.detail}", flush=True)
+                if (line := _capture_line(driven.capture)) is not None:
+                    print(f"  {line}", flush=True)
+                print(f"{label:<{width}} {_result_line(driven.result.summary, wall)}", flush=True)
+                succeeded.append(driven.result.summary.success)
+            if stopped is not None:
                 break
-            except OutputError as exc:
-                stopped = exc if isinstance(exc, RunOutputError) else RunOutputError(exc, None)
-                if stopped.run is not None:
-                    ran.setdefault(preset, []).append(Path(config.out))
-                break
-            wall = time.perf_counter() - t0
-            ran.setdefault(preset, []).append(Path(config.out))
-            for e in driven.result.events:
-                if e.kind in (EventKind.ROUTE_ACCEPTED, EventKind.ROUTE_REJECTED):
-                    print(f"  routes   t={e.t:.2f} s {e.kind.value.split('_')[1]}: {e.detail}", flush=True)
-            if (line := _capture_line(driven.capture)) is not None:
-                print(f"  {line}", flush=True)
-            print(f"{label:<{width}} {_result_line(driven.result.summary, wall)}", flush=True)
-            succeeded.append(driven.result.summary.success)
+        reports, no_report = [], ""
+        if not expert and ran:
+            title = f"selector-bench: {first.layout.name} / {base.route}"
+            reports, no_report = _write_run_reports(ran, out, several, title, stopped is not None)
+        if ctrl_c.pressed and stopped is None:  # after the last drive: its results and the reports are complete
+            stopped, label = KeyboardInterrupt(), ""
+        if isinstance(stopped, KeyboardInterrupt):
+            print(_interrupted_line(stopped, label, out, bool(ran), reports, no_report, expert), file=sys.stderr)
+            return 130
         if stopped is not None:
-            break
-    reports, no_report = [], ""
-    if not expert and ran:
-        title = f"selector-bench: {first.layout.name} / {base.route}"
-        reports, no_report = _write_run_reports(ran, out, several, title, stopped is not None)
-    if isinstance(stopped, KeyboardInterrupt):
-        print(_interrupted_line(stopped, label, out, bool(ran), reports, no_report, expert), file=sys.stderr)
-        return 130
-    if stopped is not None:
-        if no_report:
-            stopped.not_written += (no_report,)
-        print(f"error: {stopped}", file=sys.stderr)
-        return 2
-    files = _files_of(next(iter(ran.values()))[-1]) if ran else ""
-    note = " (figures only of the runs not clean)" if base.figures is Figures.NOT_CLEAN else ""
-    if expert:
-        print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}: {files}{note}")
-        return 0 if all(succeeded) else 1
-    print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}<strategy>/: {files}{note}")
-    for report in reports:
-        print(f"report   {_shown(report)} (self-contained HTML), report.json, report_figures/")
-    return 0
+            if no_report:
+                stopped.not_written += (no_report,)
+            print(f"error: {stopped}", file=sys.stderr)
+            return 2
+        files = _files_of(next(iter(ran.values()))[-1]) if ran else ""
+        note = " (figures only of the runs not clean)" if base.figures is Figures.NOT_CLEAN else ""
+        if expert:
+            print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}: {files}{note}")
+            return 0 if all(succeeded) else 1
+        print(f"wrote    {_shown(out)}/{'<preset>/' if several else ''}<strategy>/: {files}{note}")
+        for report in reports:
+            print(f"report   {_shown(report)} (self-contained HTML), report.json, report_figures/")
+        return 0
 
 
 def _files_of(folder: Path) -> str:

@@ -138,14 +138,16 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
           actuation: Actuation, config: DriveConfig = DriveConfig(), start_speed: float = 0.0,
           frame_sink: Callable[[float, np.ndarray], None] | None = None,
           route_service: RouteService | None = None, capture: CaptureWatch | None = None,
-          timing: CycleTimingWatch | None = None) -> DriveResult:
+          timing: CycleTimingWatch | None = None, interrupted: Callable[[], bool] | None = None) -> DriveResult:
     """Drive `route` from its start until the goal, the road's edge, a lost ECU or the time limit.
 
     `frame_sink(t, image)`, if given, receives every camera frame when one is due (the camera's
     rate); without it no frame is rendered. `capture`, if given, is checked every pilot cycle; its
     loss is an event, and with `config.on_capture_loss` STOP the car is braked to a standstill.
     `timing`, if given (real time), is asked every cycle for the bench's overruns (BENCH_OVERRUN
-    events); a run whose timing broke the contract has that as its result.
+    events); a run whose timing broke the contract has that as its result. `interrupted`, if given,
+    is asked every cycle whether Ctrl-C came (a held SIGINT, `bench.output.HeldCtrlC`): the drive
+    then ends as on a KeyboardInterrupt.
     Raises `DriveInterrupted` (Ctrl-C) or `DriveOutputError` (series.csv cannot be written) after
     the drive's end, with its result.
     """
@@ -170,6 +172,8 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
         recorder = _Recorder(writer, detector, plant, surface, pilot, extra_columns)
         try:
             for cycle in range(max_cycles):
+                if interrupted is not None and interrupted():
+                    raise KeyboardInterrupt
                 cmd = None
                 if cycle % pilot_every == 0:
                     progress = tracker.update(state.x, state.y, state.yaw)

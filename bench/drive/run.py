@@ -54,7 +54,7 @@ from .run_figures import path_figure, route_figure, wanted
 from .regime import RegimeCheck
 from .run_folder import (EVENTS, PATH_PNG, ROUTE_PNG, ROUTE_REQUESTS, SERIES, SPEED_PNG, SUMMARY, SWITCHES, VIDEO,
                          RunFolder)
-from bench.output import OutputError, writing
+from bench.output import HeldCtrlC, OutputError, writing
 from bench.plant.simulator import Plant, PlantConfig
 from .video import RunVideo
 
@@ -252,94 +252,100 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
     result: DriveResult | None = None
     ended: DriveInterrupted | DriveOutputError | None = None
     bus_desc = "none (ECU logic in process)"
-    try:
-        with ExitStack() as stack:
-            if config.ecu is EcuKind.INPROCESS:
-                actuation = InProcessEcu(codec, EcuConfig.from_dbc(codec, limits=limits), faults=faults)
-            else:
-                bus_config = run_bus_config(config)
-                bus_desc = bus_config.describe()
-                log(f"bus      {bus_desc}")
-                # In lockstep the emulator sends nothing before the bench's first VehicleState, so it
-                # and the capture start at once; a real-time emulator talks at once: the capture first.
-                together = config.clock is Clock.LOCKSTEP and config.ecu is EcuKind.EMULATOR
-                capture = start_capture(bus_config, folder.path, config.capture_formats.split(","),
-                                        lockstep=config.clock is Clock.LOCKSTEP, wait=not together)
-                stack.callback(capture.end)  # last: it logs every frame to the end; a lost capture is a result
-                watch = CaptureWatch(capture)
-                if config.ecu is EcuKind.EXTERNAL:
-                    log(f"ecu      external ECU on that bus (the bench starts no emulator), {config.clock}; "
-                        f"capture pid {capture.pid} -> {capture.log_path.name}; its declared limits, the regime's "
-                        f"{limits.max_accel:g} / {limits.max_decel:g} m/s^2 and {limits.max_steer_rate:g} rad/s, "
-                        "are what the selector plans with")
+    with ExitStack() as held:  # from the drive on, Ctrl-C is held until the results are written
+        ctrl_c: HeldCtrlC | None = None
+        try:
+            with ExitStack() as stack:
+                if config.ecu is EcuKind.INPROCESS:
+                    actuation = InProcessEcu(codec, EcuConfig.from_dbc(codec, limits=limits), faults=faults)
                 else:
-                    emulator = stack.enter_context(ChildProcess(
-                        "actuator emulator", "bench.ecu.emulator",
-                        [*bus_config.to_cli_args(), "--ignore-sigint", "--clock", config.clock.value,
-                         *limit_cli_args(limits)], EMULATOR_READY, wait=not together))
-                    capture.wait_ready()
-                    emulator.wait_ready()
-                    if together:  # and stop at once: the lockstep emulator sends nothing once the bench stops
-                        stack.callback(capture.terminate)
-                    log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
-                        f"{capture.log_path.name}")
-                    emulator_pids.append(emulator.pid)
-                run_id = f"--run-id {bus_config.run_id} " if bus_config.host_local and bus_config.run_id else ""
-                log(f"routes   new destinations from a command centre: python -m bench command-centre "
-                    f"{run_id}--goal X,Y")
-                bus = open_bus(bus_config, node="BENCH")
-                if config.clock is Clock.REALTIME:
-                    actuation = realtime = RealTimeCanEcu(bus, codec, codec.cycle_time_s("VehicleState"),
-                                                          faults=faults)
+                    bus_config = run_bus_config(config)
+                    bus_desc = bus_config.describe()
+                    log(f"bus      {bus_desc}")
+                    # In lockstep the emulator sends nothing before the bench's first VehicleState, so it
+                    # and the capture start at once; a real-time emulator talks at once: the capture first.
+                    together = config.clock is Clock.LOCKSTEP and config.ecu is EcuKind.EMULATOR
+                    capture = start_capture(bus_config, folder.path, config.capture_formats.split(","),
+                                            lockstep=config.clock is Clock.LOCKSTEP, wait=not together)
+                    stack.callback(capture.end)  # last: it logs every frame to the end; a lost capture is a result
+                    watch = CaptureWatch(capture)
+                    if config.ecu is EcuKind.EXTERNAL:
+                        log(f"ecu      external ECU on that bus (the bench starts no emulator), {config.clock}; "
+                            f"capture pid {capture.pid} -> {capture.log_path.name}; its declared limits, the regime's "
+                            f"{limits.max_accel:g} / {limits.max_decel:g} m/s^2 and {limits.max_steer_rate:g} rad/s, "
+                            "are what the selector plans with")
+                    else:
+                        emulator = stack.enter_context(ChildProcess(
+                            "actuator emulator", "bench.ecu.emulator",
+                            [*bus_config.to_cli_args(), "--ignore-sigint", "--clock", config.clock.value,
+                             *limit_cli_args(limits)], EMULATOR_READY, wait=not together))
+                        capture.wait_ready()
+                        emulator.wait_ready()
+                        if together:  # and stop at once: the lockstep emulator sends nothing once the bench stops
+                            stack.callback(capture.terminate)
+                        log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
+                            f"{capture.log_path.name}")
+                        emulator_pids.append(emulator.pid)
+                    run_id = f"--run-id {bus_config.run_id} " if bus_config.host_local and bus_config.run_id else ""
+                    log(f"routes   new destinations from a command centre: python -m bench command-centre "
+                        f"{run_id}--goal X,Y")
+                    bus = open_bus(bus_config, node="BENCH")
+                    if config.clock is Clock.REALTIME:
+                        actuation = realtime = RealTimeCanEcu(bus, codec, codec.cycle_time_s("VehicleState"),
+                                                              faults=faults)
+                    else:
+                        actuation = CanEcu(bus, codec, faults=faults)
+                    stack.callback(actuation.close)
+                folder.write_config(config, bus=bus_desc, plant=plant_cfg, drive=drive_cfg, faults=config.faults(),
+                                    regime=regime.regime.to_dict(), **effective)
+                with Plant(run.layout, plant_cfg) as plant:
+                    sink = pilot.on_frame if pilot.uses_camera else None  # no camera user: no frame is rendered
+                    if config.video:
+                        video = RunVideo(folder / VIDEO, plant, plant_cfg.camera.rate_hz)
+                        stack.callback(video.close)
+                        sink = _with_video(sink, video, pilot)
+                    if realtime is not None:  # after the setup: what is alive now is never collected mid-drive
+                        shield = stack.enter_context(RealTimeShield(config.rt_priority, pids=emulator_pids))
+                        log(f"realtime {shield.report.line()}")
+                    ctrl_c = held.enter_context(HeldCtrlC())
+                    try:
+                        result = drive(plant, run.route, pilot, RoadSurface(run.layout), folder / SERIES, actuation,
+                                       drive_cfg, frame_sink=sink, route_service=routes, capture=watch,
+                                       timing=realtime.timing if realtime is not None else None,
+                                       interrupted=lambda: ctrl_c.pressed > 0)
+                    except (DriveInterrupted, DriveOutputError) as exc:  # the drive ended; its results are written below
+                        result, ended = exc.result, exc
+        finally:  # the children are stopped; whatever ended the drive, its results are written
+            if result is not None:
+                extra = {"layout": run.layout.name, "route": config.route, "pilot": config.pilot.value,
+                         "ecu": config.ecu.value, "bus": bus_desc, "clock": config.clock.value,
+                         "capture": watch.summary() if watch else None, **regime.summary()}
+                if faults is not None:
+                    extra["faults_inserted"] = faults.counts
+                if realtime is not None:  # the bench's own timing in real time (bench.nodes.cycle_timing)
+                    extra["timing"] = {**realtime.timing.summary(), "ecu_answers_missed_cycles": realtime.missed,
+                                       "shield": shield.report.to_dict() if shield is not None else None}
+                    log(f"timing   {timing_line(extra['timing'])}")
                 else:
-                    actuation = CanEcu(bus, codec, faults=faults)
-                stack.callback(actuation.close)
-            folder.write_config(config, bus=bus_desc, plant=plant_cfg, drive=drive_cfg, faults=config.faults(),
-                                regime=regime.regime.to_dict(), **effective)
-            with Plant(run.layout, plant_cfg) as plant:
-                sink = pilot.on_frame if pilot.uses_camera else None  # no camera user: no frame is rendered
-                if config.video:
-                    video = RunVideo(folder / VIDEO, plant, plant_cfg.camera.rate_hz)
-                    stack.callback(video.close)
-                    sink = _with_video(sink, video, pilot)
-                if realtime is not None:  # after the setup: what is alive now is never collected mid-drive
-                    shield = stack.enter_context(RealTimeShield(config.rt_priority, pids=emulator_pids))
-                    log(f"realtime {shield.report.line()}")
-                try:
-                    result = drive(plant, run.route, pilot, RoadSurface(run.layout), folder / SERIES, actuation,
-                                   drive_cfg, frame_sink=sink, route_service=routes, capture=watch,
-                                   timing=realtime.timing if realtime is not None else None)
-                except (DriveInterrupted, DriveOutputError) as exc:  # the drive ended; its results are written below
-                    result, ended = exc.result, exc
-    finally:  # the children are stopped; whatever ended the drive, its results are written
-        if result is not None:
-            extra = {"layout": run.layout.name, "route": config.route, "pilot": config.pilot.value,
-                     "ecu": config.ecu.value, "bus": bus_desc, "clock": config.clock.value,
-                     "capture": watch.summary() if watch else None, **regime.summary()}
-            if faults is not None:
-                extra["faults_inserted"] = faults.counts
-            if realtime is not None:  # the bench's own timing in real time (bench.nodes.cycle_timing)
-                extra["timing"] = {**realtime.timing.summary(), "ecu_answers_missed_cycles": realtime.missed,
-                                   "shield": shield.report.to_dict() if shield is not None else None}
-                log(f"timing   {timing_line(extra['timing'])}")
-            else:
-                extra["timing"] = not_applicable("lockstep: the plant waits for the ECU, no deadline to miss")
-            extra["ecu_rejects"] = actuation.ecu_rejects()
-            extra["bench_rejects"] = actuation.bench_rejects()  # the ECU's frames that failed the bench's checks
-            if any(extra["bench_rejects"].values()):
-                log(f"bench    {sum(extra['bench_rejects'].values())} frames under the ECU's identifiers failed the "
-                    f"bench's checks, not applied: {', '.join(f'{k} {v}' for k, v in extra['bench_rejects'].items() if v)}")
-            if extra["ecu_rejects"].get("ID_CONFLICT"):
-                log(f"ecu      {extra['ecu_rejects']['ID_CONFLICT']} frames under the ECU's identifiers from another "
-                    "node (ID_CONFLICT): a second sender on the bus")
-            driven, failures = _write_results(folder, run, pilot, result, routes, extra, bus_desc, title,
-                                              config.figures)
-    if isinstance(ended, DriveInterrupted):
-        raise RunInterrupted(driven)
-    if isinstance(ended, DriveOutputError):
-        raise RunOutputError(ended, driven, driven.not_written, result.summary.duration)
-    if failures:
-        raise RunOutputError(failures[0], driven, driven.not_written)
+                    extra["timing"] = not_applicable("lockstep: the plant waits for the ECU, no deadline to miss")
+                extra["ecu_rejects"] = actuation.ecu_rejects()
+                extra["bench_rejects"] = actuation.bench_rejects()  # the ECU's frames that failed the bench's checks
+                if any(extra["bench_rejects"].values()):
+                    log(f"bench    {sum(extra['bench_rejects'].values())} frames under the ECU's identifiers failed the "
+                        f"bench's checks, not applied: {', '.join(f'{k} {v}' for k, v in extra['bench_rejects'].items() if v)}")
+                if extra["ecu_rejects"].get("ID_CONFLICT"):
+                    log(f"ecu      {extra['ecu_rejects']['ID_CONFLICT']} frames under the ECU's identifiers from another "
+                        "node (ID_CONFLICT): a second sender on the bus")
+                driven, failures = _write_results(folder, run, pilot, result, routes, extra, bus_desc, title,
+                                                  config.figures)
+        if isinstance(ended, DriveInterrupted):
+            raise RunInterrupted(driven)
+        if isinstance(ended, DriveOutputError):
+            raise RunOutputError(ended, driven, driven.not_written, result.summary.duration)
+        if failures:
+            raise RunOutputError(failures[0], driven, driven.not_written)
+        if ctrl_c is not None and ctrl_c.pressed:  # Ctrl-C after the drive: held until its results were written
+            raise RunInterrupted(driven)
     return driven
 
 

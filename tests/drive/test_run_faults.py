@@ -32,7 +32,7 @@ from bench.drive.loop import DriveConfig, DriveInterrupted, drive
 from bench.nodes.ecu_link import EcuLost, InProcessEcu
 from bench.drive.expert import ExpertDriver
 from bench.drive.metrics import COLUMNS, EventKind, TimeSeriesWriter, read_time_series
-from bench.output import OutputError, WholeLineFile, check_writable
+from bench.output import HeldCtrlC, OutputError, WholeLineFile, check_writable
 from bench.drive.plant_setup import bench_plant_config
 from bench.plant.simulator import Plant
 from bench.bus.can_log import LogFormatError, read_candump
@@ -412,6 +412,95 @@ def test_ctrl_c_during_the_second_strategy_reports_both(tmp_path):
     report = json.loads((out / "report.json").read_text())["runs"]
     assert set(report) == {"basic", "interpolation"} and report["interpolation"]["reason"] == "interrupted"
     assert "INTERRUPTED" in (out / "report.html").read_text()
+
+
+def test_held_ctrl_c_counts_sigint_and_restores_the_handler():
+    """Inside HeldCtrlC, SIGINT is counted and never raised; nested, the inner shares the outer's
+    count; after the outermost, Python's own handler is back. Where SIGINT is ignored (a campaign's
+    worker), it changes nothing."""
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with HeldCtrlC() as outer:
+        signal.raise_signal(signal.SIGINT)
+        with HeldCtrlC() as inner:
+            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)
+        assert inner.pressed == outer.pressed == 3
+        assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler  # still the outer's
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with HeldCtrlC() as ignored:
+            signal.raise_signal(signal.SIGINT)
+        assert ignored.pressed == 0 and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@pytest.mark.parametrize("when", ["drive", "after"])
+def test_ctrl_c_again_while_the_results_are_written_loses_nothing(tmp_path, monkeypatch, when):
+    """Ctrl-C in the drive (or first after it), then twice more while the results are written (a
+    user pressing it repeatedly): the drive ends, summary.json, events.json and the figures are
+    written whole, and the run is RunInterrupted with them. A second SIGINT there used to cut the
+    results off (no summary.json) and the run said nothing had run."""
+    import bench.drive.run as run_mod
+    from bench.drive.run import RunInterrupted, drive_configured, prepare
+
+    config = build_config(None, layout="loop", pilot="expert", ecu="inprocess", figures="all",
+                          out=str(tmp_path / "run"))
+    prepared = prepare(config)
+    original_write, original_row = run_mod._write_results, TimeSeriesWriter.write
+
+    def pressed_in_the_drive(self, row):
+        if when == "drive" and row["t"] >= 1.0 and not getattr(self, "_pressed", False):
+            self._pressed = True
+            signal.raise_signal(signal.SIGINT)
+        return original_row(self, row)
+
+    def pressed_while_writing(*args, **kwargs):
+        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)
+        return original_write(*args, **kwargs)
+
+    monkeypatch.setattr(TimeSeriesWriter, "write", pressed_in_the_drive)
+    monkeypatch.setattr(run_mod, "_write_results", pressed_while_writing)
+    with pytest.raises(RunInterrupted) as caught:
+        drive_configured(config, prepared, log=lambda *a, **k: None)
+    out = tmp_path / "run"
+    summary = json.loads((out / "summary.json").read_text())
+    assert caught.value.run.result.summary.reason == summary["reason"]
+    if when == "drive":
+        assert summary["reason"] == "interrupted" and summary["duration"] == pytest.approx(1.0, abs=0.03)
+    else:  # the drive had ended at its goal: its result stands, the run still stops
+        assert summary["success"] is True
+    assert json.loads((out / "events.json").read_text())
+    assert (out / "speed.png").is_file() and (out / "path.png").is_file()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+@pytest.mark.slow
+def test_ctrl_c_pressed_repeatedly_keeps_the_run_and_its_report(tmp_path):
+    """Three SIGINTs to the process group a few milliseconds apart (a user pressing Ctrl-C
+    repeatedly): summary, events and report are written, and the line says what ran."""
+    out = tmp_path / "run"
+    proc = bench_run("--strategy", "basic", "--out", str(out), "--figures", "none")
+    try:
+        wait_rows(out / "basic" / "series.csv", 50, timeout=120)
+        for _ in range(3):
+            os.killpg(proc.pid, signal.SIGINT)
+            time.sleep(0.005)
+        _, stderr = finish(proc, timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, stderr
+    lines = our_lines(stderr)
+    assert len(lines) == 1 and lines[0].startswith("interrupted at t=") and "report.html" in lines[0], lines
+    assert json.loads((out / "basic" / "summary.json").read_text())["reason"] == "interrupted"
+    assert json.loads((out / "basic" / "events.json").read_text())[-1]["kind"] == "interrupted"
+    assert json.loads((out / "report.json").read_text())["runs"]["basic"]["reason"] == "interrupted"
+    assert_whole_lines(out / "basic" / "can.log", LOG_LINE)
 
 
 # ----------------------------------------------------------------------------- 5: the ECU lost

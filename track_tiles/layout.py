@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
@@ -174,13 +175,40 @@ def _grid_rows(node: yaml.Node) -> list[tuple[int, str]]:
     return rows
 
 
+_SIDE_WORDS = {"N": "NORTH", "E": "EAST", "S": "SOUTH", "W": "WEST"}
+
+
 def _parse_side(value: object) -> Side | None:
+    """A heading: N, E, S or W, or the word (any case). Anything else is refused: its first letter
+    alone made `Wrong` a W and `Nonsense` an N."""
     if value is None:
         return None
-    key = str(value).strip().upper()[:1]
-    if key in Side.__members__:
-        return Side[key]
-    raise ValueError(f"heading {value!r} is not one of N, E, S, W")
+    key = str(value).strip().upper() if isinstance(value, str) else ""
+    for letter, word in _SIDE_WORDS.items():
+        if key in (letter, word):
+            return Side[letter]
+    raise ValueError(f"heading {value!r} is not one of N, E, S, W (or north, east, south, west)")
+
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+NAME_RULE = "1-64 letters, digits, '_', '-' or '.', not starting with '.', '_' or '-'"
+
+
+def _layout_name(top: dict, source: str) -> tuple[str, Problem | None]:
+    """The layout's name and a problem if it is none: it names the run's map file and the texture
+    cache's files, so it must be a plain file name (a `../x` or `/tmp/x` wrote outside them)."""
+    node = top.get("name")
+    if node is None:
+        name, where = FsPath(source).stem, "the file's name (no `name` given)"
+        line = 1
+    else:
+        line = node.start_mark.line + 1
+        if not isinstance(node, yaml.ScalarNode) or node.tag == "tag:yaml.org,2002:null":
+            return FsPath(source).stem, Problem(f"`name` must be a plain name ({NAME_RULE})", line)
+        name, where = str(node.value), "`name`"
+    if not NAME_PATTERN.fullmatch(name):
+        return name, Problem(f"{where} {name[:80]!r} is not a plain name: {NAME_RULE}", line)
+    return name, None
 
 
 def load_layout(path: str | FsPath) -> Layout:
@@ -244,7 +272,9 @@ def parse_layout(text: str, source: str = "<layout>") -> Layout:
                                     key_node.start_mark.line + 1))
     if "tiles" not in top:
         raise LayoutError(source, problems + [Problem("missing `tiles`: the grid of mats", root.start_mark.line + 1)])
-    name = str(top["name"].value) if "name" in top else FsPath(source).stem
+    name, bad_name = _layout_name(top, source)
+    if bad_name is not None:
+        problems.append(bad_name)
     description = str(top["description"].value) if "description" in top else ""
 
     rows_text = _grid_rows(top["tiles"])
@@ -371,6 +401,7 @@ def _parse_routes(node: yaml.Node, layout: Layout) -> tuple[dict[str, RouteSpec]
             data = yaml.safe_load(yaml.serialize(spec_node))
             if not isinstance(data, dict):
                 raise ValueError(f"needs `start` and `goal`, got {data!r}")
+            _known_keys(data, ("start", "goal"), "a route")
             start = _parse_route_pose(data.get("start"), layout, need_heading=True)
             goal = _parse_route_pose(data.get("goal"), layout, need_heading=True)
             routes[name_node.value] = RouteSpec(name_node.value, start, goal)
@@ -382,6 +413,7 @@ def _parse_routes(node: yaml.Node, layout: Layout) -> tuple[dict[str, RouteSpec]
 def _parse_route_pose(data: object, layout: Layout, need_heading: bool) -> RoutePose:
     if not isinstance(data, dict) or "cell" not in data:
         raise ValueError("start and goal need `cell: [row, column]` (counted from 1)")
+    _known_keys(data, ("cell", "heading"), "a start or goal")
     cell = data["cell"]
     if not (isinstance(cell, list) and len(cell) == 2
             and all(isinstance(v, int) and not isinstance(v, bool) for v in cell)):
@@ -403,6 +435,12 @@ def _parse_route_pose(data: object, layout: Layout, need_heading: bool) -> Route
         raise ValueError(f"heading {heading.name} at cell {cell} does not run along the road "
                          f"(which goes {' - '.join(s.name for s in sides)})")
     return RoutePose((r, c), heading)
+
+
+def _known_keys(data: dict, known: tuple[str, ...], what: str) -> None:
+    unknown = [str(k) for k in data if k not in known]
+    if unknown:  # a `via:` or `speed:` was read as nothing at all
+        raise ValueError(f"unknown key(s) {', '.join(map(repr, unknown))} in {what} (known: {', '.join(known)})")
 
 
 def route_pose_world(layout: Layout, pose: RoutePose, lane_offset: float) -> tuple[float, float, float]:

@@ -107,6 +107,8 @@ def campaign_layout(spec: str, n_routes: int, seed: int, min_mats: int = 6) -> s
     net = build_network(layout)
     lanes = net.directed_lanes()
     straight = [i for i, lane in enumerate(lanes) if net.is_route_end_lane(lane)]
+    if not straight:
+        raise ConfigError(f"layout {spec}: no straight mat for a route to start or end on")
     rng = random.Random(f"{spec}/{seed}")
     routes: list[str] = []
     for _ in range(200 * n_routes):
@@ -124,6 +126,8 @@ def campaign_layout(spec: str, n_routes: int, seed: int, min_mats: int = 6) -> s
         raise ConfigError(f"layout {spec}: found only {len(routes)} routes of >= {min_mats} mats")
     name = layout.name if not spec.startswith("random:") else f"random-{spec.split(':', 1)[1]}"
     tiles = yaml.safe_load(layout.grid_text)["tiles"]  # grid_text is the layout file's whole text
+    if isinstance(tiles, list):  # the grid as a YAML list of rows, as the layout format allows
+        tiles = "\n".join(str(row) for row in tiles)
     grid = "\n".join("  " + line for line in tiles.strip("\n").splitlines())
     return (f"name: {name}\ndescription: campaign copy of {spec} with {n_routes} random routes (seed {seed})\n"
             f"tiles: |\n{grid}\nroutes:\n" + "".join(routes))

@@ -27,6 +27,20 @@ def test_campaign_layouts_are_valid_and_seeded(spec):
     assert campaign_layout(spec, 10, seed=4) != text
 
 
+def test_campaign_layouts_of_a_grid_as_a_yaml_list_and_of_no_straight_mat(tmp_path):
+    """A layout whose `tiles` is a YAML list of rows (the format allows it) gets its campaign copy
+    (it raised AttributeError); one with no straight mat is refused with one line (IndexError)."""
+    listed = tmp_path / "listed.yaml"
+    listed.write_text("name: listed\ntiles:\n  - C:0   S:0  S:0  S:0  S:0 S:0 C:270\n  - S:90  .    .    .    .   .   S:90\n"
+                      "  - C:90  S:0  G:0  S:0  S:0 S:0 C:180\n")
+    layout = parse_layout(campaign_layout(str(listed), 2, seed=1), source="copy")
+    assert sorted(layout.routes) == ["r0", "r1"] and (layout.rows, layout.cols) == (3, 7)
+    curves = tmp_path / "curves.yaml"
+    curves.write_text("name: curves\ntiles: |\n  C:0 C:270\n  C:90 C:180\n")
+    with pytest.raises(ConfigError, match="no straight mat for a route"):
+        campaign_layout(str(curves), 2, seed=1)
+
+
 def test_wilson_interval_known_values():
     lo, hi = wilson(20, 20)
     assert lo == pytest.approx(0.8389, abs=1e-4) and hi == 1.0

@@ -212,3 +212,41 @@ def test_validate_names_a_route_whose_goal_lies_on_another_part_of_the_track(tmp
         "parts)"]
     for name in shipped_layouts():
         assert build_network(load_layout(name)).unreachable_routes() == []
+
+
+@pytest.mark.parametrize("name", ["../evil", "a/b", "/tmp/abs", ".hidden", "n" * 65, "[1, 2]", "a b", '""'])
+def test_a_layout_name_that_is_no_plain_file_name_is_refused(name):
+    """The name names the run's map file and the texture cache's files: `../evil` wrote outside the
+    run folder, `/tmp/abs` anywhere, 300 characters crashed the run."""
+    text = LOOP.replace("name: t", f"name: {name}")
+    msg = str(_error(text))
+    assert "t.yaml:1" in msg and ("not a plain name" in msg or "must be a plain name" in msg)
+
+
+def test_a_layout_name_as_list_or_null_is_refused_and_plain_names_load():
+    assert "must be a plain name" in str(_error(LOOP.replace("name: t", "name: [1, 2]")))
+    assert "must be a plain name" in str(_error(LOOP.replace("name: t", "name: null")))
+    for name in ("paper", "random-10001", "v1.2_test"):
+        assert parse_layout(LOOP.replace("name: t", f"name: {name}"), source="t.yaml").name == name
+    assert "is not a plain name" in str(_error_at(LOOP.replace("name: t\n", ""), "my layout.yaml"))
+
+
+def _error_at(text: str, source: str) -> LayoutError:
+    with pytest.raises(LayoutError) as info:
+        parse_layout(text, source=source)
+    return info.value
+
+
+def test_route_keys_are_checked_and_headings_are_whole_words():
+    """A `via:` or `speed:` used to be dropped without a word, and a heading read by its first letter
+    (`Wrong` was W)."""
+    ok = {"start": "{cell: [1, 2], heading: E}", "goal": "{cell: [3, 2], heading: W}"}
+    via = LOOP + f"routes:\n  r: {{start: {ok['start']}, goal: {ok['goal']}, via: [1, 2]}}\n"
+    assert "unknown key(s) 'via' in a route (known: start, goal)" in str(_error(via))
+    speed = LOOP + "routes:\n  r: {start: {cell: [1, 2], heading: E, speed: 5}, goal: " + ok["goal"] + "}\n"
+    assert "unknown key(s) 'speed' in a start or goal" in str(_error(speed))
+    wrong = LOOP + "routes:\n  r: {start: {cell: [1, 2], heading: East}, goal: {cell: [3, 2], heading: Wrong}}\n"
+    assert "heading 'Wrong' is not one of N, E, S, W" in str(_error(wrong))
+    words = LOOP + "routes:\n  r: {start: {cell: [1, 2], heading: east}, goal: {cell: [3, 2], heading: WEST}}\n"
+    route = parse_layout(words, source="t.yaml").routes["r"]
+    assert (route.start.heading, route.goal.heading) == (Side.E, Side.W)

@@ -13,7 +13,8 @@ A float field with no declared interval is still checked for finiteness, and
 
 Beside it, the project's other checks of what users type: config files read as text
 (`read_config_text`), YAML errors and keys given twice as one `file:line` line (`yaml_error_line`,
-`duplicate_key`), and `OneLineErrorParser`, the argparse parser of every entry point.
+`duplicate_key`), the YAML loader of every config file (`ConfigLoader`, `load_config_yaml`), and
+`OneLineErrorParser`, the argparse parser of every entry point.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, NoReturn
 
-__all__ = ["ConfigError", "Interval", "OneLineErrorParser", "check_numbers", "count", "duplicate_key", "finite_number",
+import yaml
+
+__all__ = ["ConfigError", "ConfigLoader", "Interval", "OneLineErrorParser", "compose_config_yaml", "load_config_yaml", "check_numbers", "count", "duplicate_key", "finite_number",
            "interval", "read_config_text", "refuse_duplicate_keys", "yaml_error_line"]
 
 
@@ -110,6 +113,27 @@ def duplicate_key(node: Any) -> tuple[int, str] | None:
             if found:
                 return found
     return None
+
+
+class ConfigLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that also reads YAML 1.2's (and JSON's) floats without a point: `1e-05`,
+    `1e2`. YAML 1.1 reads them as strings, so a run's own config.json (Python's json writes 0.00001
+    as 1e-05) could not be read back, and `time_limit: 1e2` was "not a float"."""
+
+
+ConfigLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+
+
+def load_config_yaml(text: str) -> Any:
+    """A config file's text as data (`ConfigLoader`); raises yaml.YAMLError."""
+    return yaml.load(text, Loader=ConfigLoader)
+
+
+def compose_config_yaml(text: str) -> Any:
+    """A config file's text as a YAML node tree (`ConfigLoader`), for key lines and duplicate keys."""
+    return yaml.compose(text, Loader=ConfigLoader)
 
 
 def refuse_duplicate_keys(root: Any, source: str) -> None:

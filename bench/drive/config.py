@@ -26,8 +26,8 @@ from typing import Any
 
 import yaml
 
-from selector.config_checks import (ConfigError, check_numbers, finite_number, read_config_text,
-                                    refuse_duplicate_keys, yaml_error_line)
+from selector.config_checks import (ConfigError, check_numbers, compose_config_yaml, finite_number, load_config_yaml,
+                                    read_config_text, refuse_duplicate_keys, yaml_error_line)
 from selector.route_planner import TURN_MAX_RADIUS_RANGE
 from selector.selector_config import CoefficientMode, Strategy
 from track_tiles.render import PX_PER_M_RANGE
@@ -251,7 +251,7 @@ def _key_lines(text: str, source: str, section: str | None = None) -> dict[Any, 
     """Line (1-based) of each top-level key of a YAML/JSON mapping (or of its mapping `section`), for
     error messages; a key given twice anywhere is refused (YAML would silently keep the last)."""
     try:
-        root = yaml.compose(text)
+        root = compose_config_yaml(text)
     except yaml.YAMLError:
         return {}
     refuse_duplicate_keys(root, source)
@@ -277,7 +277,7 @@ def _file_settings(file: str | Path) -> tuple[str, dict, dict, bool]:
     source = str(file)
     text = read_config_text(file)
     try:
-        data = yaml.safe_load(text)
+        data = load_config_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(yaml_error_line(source, exc)) from None
     if not isinstance(data, dict):

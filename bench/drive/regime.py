@@ -24,7 +24,8 @@ from typing import Any, Mapping
 
 import yaml
 
-from selector.config_checks import (ConfigError, check_numbers, finite_number, interval, read_config_text,
+from selector.config_checks import (ConfigError, check_numbers, compose_config_yaml, finite_number, interval,
+                                    load_config_yaml, read_config_text,
                                     refuse_duplicate_keys, yaml_error_line)
 
 from bench.ecu.low_level import ActuatorLimits
@@ -234,8 +235,8 @@ def _parse_regimes(source: str, text: str) -> tuple[tuple[str, Regime], ...]:
     """The regimes of one file's text (a pure function of it, cached: every RunConfig checks its
     regime, and a campaign builds thousands of them)."""
     try:
-        data = yaml.safe_load(text)
-        root = yaml.compose(text)
+        data = load_config_yaml(text)
+        root = compose_config_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(yaml_error_line(source, exc)) from None
     refuse_duplicate_keys(root, source)

@@ -78,6 +78,11 @@ def test_a_regime_file_holds_one_regime_and_loads_by_its_path(tmp_path):
         load_regime(str(tmp_path / "missing.yaml"))
 
 
+def test_a_regime_file_takes_floats_with_an_exponent(tmp_path):
+    path = _file(tmp_path, _one_regime(**{"grip: 0.6": "grip: 6e-1"}))
+    assert load_regime(str(path)).grip == 0.6
+
+
 def _line_of(text: str, needle: str) -> int:
     return next(n for n, line in enumerate(text.splitlines(), 1) if needle in line)
 

@@ -41,6 +41,19 @@ def test_config_json_records_the_enums_as_strings_and_reads_back(tmp_path):
     assert build_config(again) == config  # the same keys and strings as a --config file
 
 
+def test_floats_written_with_an_exponent_read_back(tmp_path):
+    """Python's json writes 0.00001 as 1e-05, which YAML 1.1 reads as a string: a run's own
+    config.json with such a float was refused (`fault_drop_pct` must be a float, got '1e-05')."""
+    config = RunConfig(fault_drop_pct=0.00001, time_limit=100.0)
+    path = RunFolder(tmp_path).write_config(config)
+    assert "1e-05" in path.read_text()
+    assert build_config(path, out=str(tmp_path / "again")).fault_drop_pct == 0.00001
+    written = tmp_path / "run.yaml"
+    written.write_text("time_limit: 1e2\nfault_drop_pct: 2.5E-1\nlayout: 1e2x\n")  # the last no number
+    read = build_config(written)
+    assert (read.time_limit, read.fault_drop_pct, read.layout) == (100.0, 0.25, "1e2x")
+
+
 def test_a_config_file_with_a_bad_choice_names_its_file_line_and_key(tmp_path):
     path = tmp_path / "run.yaml"
     path.write_text("layout: loop\nstrategy: fastest\n")

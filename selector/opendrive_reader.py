@@ -21,6 +21,9 @@ __all__ = ["LENGTH_TOLERANCE", "parse_opendrive", "read_opendrive"]
 
 #: Road length and the sum of its geometry lengths may differ by this much (m).
 LENGTH_TOLERANCE = 1e-3
+#: Where a geometry may lie and how long it may be (m): the planner's coordinates end at +-100 km
+#: (route_planner.COORDINATE_RANGE); a longer road overflowed its sampling (1e308 m: a traceback).
+MAP_EXTENT_M = 100_000.0
 
 
 def read_opendrive(path: str | os.PathLike[str]) -> OpenDriveMap:
@@ -170,6 +173,8 @@ class _Reader:
     def road(self, el: etree._Element) -> Road:
         road_id = self.text(el, "id")
         length = self.number(el, "length")
+        if not 0 <= length <= MAP_EXTENT_M:
+            raise self.error(el, f"road length {length:g} m is outside [0, {MAP_EXTENT_M / 1000:g} km]")
         junction = el.get("junction", "-1").strip()
         rule = self.choice(el, "rule", ("RHT", "LHT"), "RHT")
         predecessor = successor = None
@@ -217,6 +222,10 @@ class _Reader:
                       sourceline=el.sourceline)
         if common["length"] < 0:
             raise self.error(el, f"negative length {common['length']:g}")
+        for name in ("s", "x", "y", "length"):
+            if abs(common[name]) > MAP_EXTENT_M:
+                raise self.error(el, f"attribute '{name}' {common[name]:g} m is beyond the "
+                                     f"{MAP_EXTENT_M / 1000:g} km a map may span")
         kinds = list(_children(el))
         if not kinds:
             raise self.error(el, "has no geometry type (one of " + ", ".join(

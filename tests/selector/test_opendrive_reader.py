@@ -229,6 +229,11 @@ ERROR_CASES = {
                     "<geometry> in road '7': attribute 'length' is not a finite number: 'ten'"),
     "unknown geometry": (minimal(geometry="<clothoid/>"), "<geometry",
                          "<geometry> in road '7': unsupported geometry type <clothoid>"),
+    "huge length": (minimal().replace('length="10" junction', 'length="1e308" junction')
+                    .replace('length="10">', 'length="1e308">'), "<road",
+                    "<road> '7': road length 1e+308 m is outside [0, 100 km]"),
+    "far geometry": (minimal().replace('x="0" y="0"', 'x="0" y="2e5"'), "<geometry",
+                     "<geometry> in road '7': attribute 'y' 200000 m is beyond the 100 km a map may span"),
     "length mismatch": (minimal().replace('length="10" junction', 'length="10.002" junction'),
                         "<road", "<road> '7': road length 10.002 m differs from the sum of its "
                                  "geometry lengths 10 m"),

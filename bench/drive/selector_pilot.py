@@ -17,6 +17,7 @@ behaviour's entry interface held) go into the run's results.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Mapping
 
@@ -30,7 +31,8 @@ from selector.behaviors import Behavior
 from selector.command import DriveCommand
 from selector.interface import VehicleState, interfaces_from_networks_manifest
 from selector.route_tracker import RouteProgress
-from selector.selector_config import CoefficientMode, SelectorConfig, Strategy
+from selector.config_checks import ConfigError, interval
+from selector.selector_config import SELECTOR_RANGES, CoefficientMode, SelectorConfig, Strategy
 
 from bench.plant.camera import CameraConfig, camera_settings
 from bench.plant.simulator import PlantConfig
@@ -38,7 +40,7 @@ from .config import RunConfig
 from .expert import ExpertConfig
 from .pilot import PilotBase, PilotResults
 from .plant_setup import plant_config_for
-from .regime import RegimeCheck, weights_mismatch
+from .regime import ECU_SHARE, RegimeCheck, weights_mismatch
 
 
 class SelectorPilot(PilotBase):
@@ -160,6 +162,12 @@ def build_selector_pilot(config: RunConfig, run, log=print) -> tuple[SelectorPil
     cruise = max(_follow_lane_speed(manifest), regime.cruise_speed)
     stop_decel = regime.planned_decel(ExpertConfig.decel)
     stop_distance = max(float(manifest.get("stop_distance", 0.5)), cruise ** 2 / (2 * stop_decel))
+    longest = interval(SELECTOR_RANGES["stop_distance"]).hi
+    if stop_distance > longest:  # name the knob the user set, not the selector's derived field
+        least = math.ceil(cruise ** 2 / (2 * longest) / ECU_SHARE * 1000) / 1000  # rounded up: enough
+        raise ConfigError(f"the regime's ECU braking, ecu_max_decel {regime.ecu_max_decel:g} m/s^2 (--ecu-max-decel or "
+                          f"the regime file), is too weak to stop from Follow Lane's {cruise:g} m/s within the "
+                          f"{longest:g} m the selector's Stop window may span: give at least {least:g} m/s^2")
     selector_cfg = SelectorConfig(
         config.strategy, regime.turn_distance, stop_distance=stop_distance, stop_decel=stop_decel,
         transition_speed=regime.turn_speed, comfort_decel=regime.planned_decel(SelectorConfig.comfort_decel),

@@ -187,3 +187,16 @@ def test_cli_names_a_missing_weights_folder(tmp_path):
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert "no-such-weights" in proc.stderr and "manifest" in proc.stderr
+
+
+def test_braking_too_weak_for_the_stop_window_names_the_regime_knob(tmp_path):
+    """An ECU braking limit within its range but too weak for the Stop window: the error names
+    ecu_max_decel and the least that works (it named the selector's derived stop_distance), and
+    that least drives."""
+    from selector.config_checks import ConfigError
+
+    with pytest.raises(ConfigError, match=r"ecu_max_decel 0\.01 m/s\^2 \(--ecu-max-decel or the regime file\).*"
+                                          r"give at least 0\.4 m/s\^2"):
+        _run(tmp_path, "basic", ecu_max_decel=0.01, time_limit=1.0)
+    _, driven = _run(tmp_path, "basic", ecu_max_decel=0.4, time_limit=1.0)
+    assert driven.result.summary.duration > 0

@@ -238,6 +238,14 @@ def render_picture(layout: Layout, out: str | FsPath, px_per_m: float = 100, gri
     return out
 
 
+def draw_route_ends(canvas: Canvas, start: tuple[float, float, float], goal: tuple[float, float, float],
+                    spec: TrackSpec = DEFAULT_SPEC) -> None:
+    """One route's start (green) and goal (red) arrows, poses (x, y, yaw) in the world: a run's
+    figures show its own route's, not every route of the layout (`render_picture(routes=False)`)."""
+    _marker(canvas, start, (40, 200, 60), spec)
+    _marker(canvas, goal, (220, 40, 40), spec)
+
+
 def _marker(canvas: Canvas, pose: tuple[float, float, float], rgb, spec: TrackSpec) -> None:
     """An arrow in the lane: green for a route's start, red for its goal."""
     x, y, yaw = pose

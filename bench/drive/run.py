@@ -383,7 +383,7 @@ def _write_results(folder: RunFolder, run: PreparedRun, pilot: Pilot, result: Dr
             attempt(folder / ROUTE_PNG, lambda: route_figure(run.layout, run.route, folder / ROUTE_PNG))
         attempt(folder / SPEED_PNG, lambda: speed_figure(series, folder / SPEED_PNG, title))
         decisions = [d.to_dict() for _, d in routes.decisions]
-        attempt(folder / PATH_PNG, lambda: path_figure(run.layout, series, decisions, folder / PATH_PNG))
+        attempt(folder / PATH_PNG, lambda: path_figure(run.layout, run.route, series, decisions, folder / PATH_PNG))
     driven = DrivenRun(result, folder, summary, bus_desc, extra["capture"], tuple(e.path.name for e in failures))
     return driven, failures
 

@@ -18,7 +18,7 @@ import numpy as np
 from selector.config_checks import ConfigError
 from selector.route import InstructionKind, Route
 from track_tiles.layout import Layout, load_layout
-from track_tiles.render import Canvas, render_picture
+from track_tiles.render import Canvas, draw_route_ends, render_picture
 
 from bench.output import writing
 
@@ -67,15 +67,25 @@ def draw_route_requests(canvas: Canvas, decisions: Iterable[dict]) -> None:
         canvas.text((x + 0.08, y + 0.08), f"R{d['request_id']}" + ("" if accepted else f" {d['reason']}"), rgb)
 
 
+def _route_ends(canvas: Canvas, route: Route) -> None:
+    """The run's own route's start and goal (the layout's other routes are not this run's)."""
+    draw_route_ends(canvas, route.start_pose, (float(route.x[-1]), float(route.y[-1]), float(route.heading[-1])))
+
+
 def route_figure(layout: Layout, route: Route, out: Path) -> Path:
-    return render_picture(layout, out, overlay=lambda c: draw_route(c, route))
+    def overlay(canvas: Canvas) -> None:
+        draw_route(canvas, route)
+        _route_ends(canvas, route)
+    return render_picture(layout, out, routes=False, overlay=overlay)
 
 
-def path_figure(layout: Layout, series: dict[str, np.ndarray], decisions: Sequence[dict], out: Path) -> Path:
+def path_figure(layout: Layout, route: Route, series: dict[str, np.ndarray], decisions: Sequence[dict],
+                out: Path) -> Path:
     def overlay(canvas: Canvas) -> None:
         path_overlay(canvas, series)
         draw_route_requests(canvas, decisions)
-    return render_picture(layout, out, overlay=overlay)
+        _route_ends(canvas, route)
+    return render_picture(layout, out, routes=False, overlay=overlay)
 
 
 # ----------------------------------------------------------------------------- drawn later
@@ -104,7 +114,7 @@ def redraw(folder: Path) -> list[Path]:
     written = []
     for name, draw in ((ROUTE_PNG, lambda p: route_figure(layout, route, p)),
                        (SPEED_PNG, lambda p: speed_figure(series, p, title)),
-                       (PATH_PNG, lambda p: path_figure(layout, series, requests["requests"], p))):
+                       (PATH_PNG, lambda p: path_figure(layout, route, series, requests["requests"], p))):
         with writing(run / name):
             written.append(draw(run / name))
     return written

@@ -60,3 +60,39 @@ def test_the_figures_setting_is_not_part_of_a_runs_identity():
     b = Task("paper", "paper", "default", arm, "out/b", {"ecu": "inprocess", "figures": "none"})
     c = Task("paper", "paper", "default", arm, "out/c", {"ecu": "inprocess", "seed": 1})
     assert run_key(a)[0] == run_key(b)[0] != run_key(c)[0]
+
+
+
+def test_a_runs_route_figure_marks_its_own_route_only(tmp_path):
+    """route.png and path.png showed the start and goal arrows of every route of the layout; a
+    run's figures are those of a layout with its route alone."""
+    import dataclasses
+
+    import cv2
+    import numpy as np
+    from bench.drive.run_figures import draw_route, path_figure, route_figure
+    from selector.route_planner import RoutePlanner
+    from track_tiles.layout import load_layout, route_pose_world
+    from track_tiles.opendrive_export import write_opendrive
+    from track_tiles.render import render_picture
+    from track_tiles.spec import DEFAULT_SPEC
+
+    paper = load_layout("paper")
+    other = dataclasses.replace(paper.routes["default"], name="back", start=paper.routes["default"].goal,
+                                goal=paper.routes["default"].start)
+    layout = dataclasses.replace(paper, routes={"default": paper.routes["default"], "back": other})
+    write_opendrive(layout, tmp_path / "paper.xodr")
+    spec = layout.routes["default"]
+    start = route_pose_world(layout, spec.start, DEFAULT_SPEC.lane_centre_offset)
+    goal = route_pose_world(layout, spec.goal, DEFAULT_SPEC.lane_centre_offset)
+    route = RoutePlanner.from_file(tmp_path / "paper.xodr").plan(start, goal[:2])
+    alone = dataclasses.replace(paper, routes={"default": spec})
+    expected = render_picture(alone, tmp_path / "alone.png", overlay=lambda c: draw_route(c, route))
+    figure = route_figure(layout, route, tmp_path / "route.png")
+    assert (cv2.imread(str(figure)) == cv2.imread(str(expected))).all()
+    every = render_picture(layout, tmp_path / "every.png", overlay=lambda c: draw_route(c, route))
+    assert not (cv2.imread(str(every)) == cv2.imread(str(expected))).all()  # the other route's arrows were there
+    series = {"x": route.x, "y": route.y, "behavior": np.array(["FOLLOW_LANE"] * len(route.x))}
+    path = path_figure(layout, route, series, [], tmp_path / "path.png")
+    alone_path = path_figure(alone, route, series, [], tmp_path / "alone_path.png")
+    assert (cv2.imread(str(path)) == cv2.imread(str(alone_path))).all()

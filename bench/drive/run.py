@@ -333,6 +333,10 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                 if any(extra["bench_rejects"].values()):
                     log(f"bench    {sum(extra['bench_rejects'].values())} frames under the ECU's identifiers failed the "
                         f"bench's checks, not applied: {', '.join(f'{k} {v}' for k, v in extra['bench_rejects'].items() if v)}")
+                if routes.not_sent():
+                    log(f"routes   {len(routes.not_sent())} scripted request(s) not sent: the run ended at "
+                        f"t={result.summary.duration:.2f} s, before their time "
+                        f"({', '.join(f't={t:g} s' for t, _ in routes.not_sent())})")
                 if extra["ecu_rejects"].get("ID_CONFLICT"):
                     log(f"ecu      {extra['ecu_rejects']['ID_CONFLICT']} frames under the ECU's identifiers from another "
                         "node (ID_CONFLICT): a second sender on the bus")
@@ -371,7 +375,8 @@ def _write_results(folder: RunFolder, run: PreparedRun, pilot: Pilot, result: Dr
     switches, switch_figures = folder.measure_switches(series, pilot_results.switches)  # entry state, error, grip
     extra.update(switch_figures)
     extra["route_requests"] = {"answered": len(routes.decisions),
-                               "accepted": sum(1 for _, d in routes.decisions if d.accepted)}
+                               "accepted": sum(1 for _, d in routes.decisions if d.accepted),
+                               "not_sent": len(routes.not_sent())}  # the run ended before their time
     summary = {**result.summary.to_dict(), **extra}
     attempt(folder / SUMMARY, lambda: folder.write_summary(summary))
     attempt(folder / EVENTS, lambda: folder.write_events(result.events))

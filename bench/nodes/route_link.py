@@ -158,6 +158,10 @@ class ScriptedCommandCentre:
             out.append(self.node.request(self._pending.pop(0)[1]))
         return out
 
+    def not_sent(self) -> list[tuple[float, RouteRequest]]:
+        """The requests whose time had not come when the run ended (it arrived or stopped first)."""
+        return list(self._pending)
+
 
 @dataclass
 class RouteService:
@@ -261,6 +265,11 @@ class RouteService:
             instructions_left=min(sum(1 for i in route.instructions if i.s_end >= s - 1e-9), 255),
         ).clipped(self.codec).encode(self.codec, self._counter.next())
 
+    def not_sent(self) -> list[tuple[float, RouteRequest]]:
+        """The scripted requests the run ended before sending (none without a script)."""
+        return self.script.not_sent() if self.script is not None else []
+
     def to_dict(self) -> dict:
         return {"requests": [{"t": t, **d.to_dict()} for t, d in self.decisions],
+                "not_sent": [{"t": t, "request_id": r.request_id, "goal": list(r.goal)} for t, r in self.not_sent()],
                 "dropped_frames": dict(self.dropped)}

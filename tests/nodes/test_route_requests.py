@@ -357,8 +357,23 @@ def test_run_replans_mid_way_and_stops_at_the_new_goal(tmp_path):
     assert [(r["request_id"], r["result"], r["reason"]) for r in requests] == \
         [(1, "REJECTED", "GOAL_OFF_ROAD"), (2, "ACCEPTED", "NONE")]
     summary = driven.folder.read_summary()
-    assert summary["route_requests"] == {"answered": 2, "accepted": 1}
+    assert summary["route_requests"] == {"answered": 2, "accepted": 1, "not_sent": 0}
     assert summary["completion_pct"] > 99  # of the new route
+
+
+def test_a_scripted_request_after_the_run_ended_is_named_not_sent(tmp_path):
+    """A request timed after the car arrives was dropped without a word; it is in
+    route_requests.json's `not_sent`, the summary's count and a line of the run."""
+    config = RunConfig(layout="paper", pilot="expert", ecu="inprocess", out=str(tmp_path / "run"), time_limit=60,
+                       route_requests=f"50@{PAPER_GOAL[0]},{PAPER_GOAL[1]}")
+    lines: list[str] = []
+    driven = drive_configured(config, prepare(config), log=lines.append)
+    assert driven.result.summary.success and driven.result.summary.duration < 50
+    record = json.loads((tmp_path / "run" / "route_requests.json").read_text())
+    assert record["requests"] == [] and record["not_sent"] == [{"t": 50.0, "request_id": 1,
+                                                                 "goal": list(PAPER_GOAL)}]
+    assert driven.folder.read_summary()["route_requests"]["not_sent"] == 1
+    assert any(line.startswith("routes   1 scripted request(s) not sent") and "t=50 s" in line for line in lines)
 
 
 def test_networks_and_selector_drive_a_new_route(tmp_path):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import enum
 import functools
 import math
+import re
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -246,12 +247,17 @@ def _parse_regimes(source: str, text: str) -> tuple[tuple[str, Regime], ...]:
     out = {}
     for name, settings in data.items():
         where = f"{source}:{lines.get(str(name), 1)}"
-        if not isinstance(name, str) or not name.strip():
-            raise ConfigError(f"{where}: a regime's name is text, got {name!r}")
+        if not isinstance(name, str) or not REGIME_NAME.fullmatch(name):
+            # it names the weights' folder (nets/weights/<name>) and a run's preset folder
+            raise ConfigError(f"{where}: a regime's name is 1-64 letters, digits, '_', '-' or '.' (not starting "
+                              f"with '.', '_' or '-'), got {name!r}")
         if not isinstance(settings, dict):
             raise ConfigError(f"{where}: regime {name!r} is a mapping of its settings")
         out[name] = _regime(name, settings, lines, source, prefix=f"{name}.", with_name=False)
     return tuple(out.items())
+
+
+REGIME_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 
 def _key_lines(node: Any, prefix: str = "") -> dict[str, int]:

@@ -83,6 +83,14 @@ def test_a_regime_file_takes_floats_with_an_exponent(tmp_path):
     assert load_regime(str(path)).grip == 0.6
 
 
+@pytest.mark.parametrize("name", ["../../../tmp", "a/b", ".x", "'two words'"])
+def test_a_regime_name_that_is_no_plain_name_is_refused(tmp_path, name):
+    """The name is the weights' folder (nets/weights/<name>): `../../../tmp` pointed outside it."""
+    path = _file(tmp_path, _one_regime().replace("mine:", f"{name}:", 1))
+    with pytest.raises(ConfigError, match=r":1: a regime's name is 1-64 letters"):
+        load_regime(str(path))
+
+
 def _line_of(text: str, needle: str) -> int:
     return next(n for n, line in enumerate(text.splitlines(), 1) if needle in line)
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -155,7 +156,8 @@ class RunConfig:
             raise ConfigError(f"camera_backend must be 'tiny' or 'homography', got {self.camera_backend!r}")
         unknown = set(self.capture_formats.split(",")) - {"log", "asc", "blf"}
         if unknown:
-            raise ConfigError(f"capture_formats: unknown format(s) {', '.join(sorted(unknown))} (log, asc, blf)")
+            raise ConfigError(f"capture_formats: unknown format(s) {', '.join(repr(u) for u in sorted(unknown))} "
+                              "(log, asc, blf, comma-separated)")
         if self.clock is Clock.REALTIME and self.ecu is EcuKind.INPROCESS:
             raise ConfigError("clock 'realtime' needs an ECU on a bus (ecu 'emulator' or 'external')")
         if self.ecu is EcuKind.INPROCESS:  # no bus: a bus or a capture asked for would silently be none
@@ -303,6 +305,7 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
     defaults = RunConfig()
     known = {f.name for f in fields(RunConfig)}
     values: dict[str, Any] = {}
+    origin: dict[str, str] = {}  # where each value came from (file:line, command line), for RunConfig's errors
     if file is not None:
         source, data, lines, rerun = _file_settings(file)
         if rerun and overrides.get("out") is None:
@@ -317,13 +320,21 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
             if key in REGIME_KNOBS and value is None:  # null: the regime's value (as config.json writes it)
                 continue
             values[key] = _typed(key, value, getattr(defaults, key), where)
+            origin[key] = where
             if not rerun:  # a run's config.json of before null was written has 0 for the regime's
                 _not_zero(key, values[key], where)
     for key, value in overrides.items():
         if value is not None:
             values[key] = _typed(key, value, getattr(defaults, key), "command line")
+            origin[key] = "command line"
             _not_zero(key, values[key], "command line")
-    return RunConfig(**values)
+    try:
+        return RunConfig(**values)
+    except ConfigError as exc:  # a check of RunConfig's own: say where the value it names came from
+        named = [k for k in origin if re.match(rf"`?{k}`?\b", str(exc))]
+        if named and not str(exc).startswith(origin[named[0]]):
+            raise ConfigError(f"{origin[max(named, key=len)]}: {exc}") from None
+        raise
 
 
 def _not_zero(key: str, value: Any, where: str) -> None:

@@ -66,6 +66,20 @@ def test_a_config_file_with_a_bad_choice_names_its_file_line_and_key(tmp_path):
         build_config(path)
 
 
+@pytest.mark.parametrize("line, says", [
+    ("camera_backend: Tiny", "camera_backend must be 'tiny' or 'homography', got 'Tiny'"),
+    ('capture_formats: "log,,asc"', "capture_formats: unknown format(s) ''"),
+    ('route_requests: "abc"', "route_requests: route request 1 'abc'"),
+])
+def test_run_configs_own_checks_name_the_file_and_line(tmp_path, line, says):
+    """RunConfig's checks of a value (not of its type) said what but not where it came from."""
+    path = tmp_path / "run.yaml"
+    path.write_text(f"layout: loop\n{line}\n")
+    with pytest.raises(ConfigError) as caught:
+        build_config(path)
+    assert str(caught.value).startswith(f"{path}:2: {says}")
+
+
 def test_strategy_is_the_one_list_of_strategies():
     from bench.cli.main import _strategies
     from bench.evaluation.campaign import default_arms

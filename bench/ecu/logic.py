@@ -173,9 +173,10 @@ class ActuatorEcu:
         except FrameRejected as exc:
             self._reject(exc.reason)
             if (msg.arbitration_id == self.codec.frame_id(dbc.DriveCommand.NAME) and not msg.is_extended_id
-                    and not msg.is_error_frame):
+                    and not msg.is_error_frame and not msg.is_remote_frame):
                 # A broken DriveCommand (not a stray extended frame, nor an error frame, whose
-                # identifier is an error class: 0x100 is "controller restarted").
+                # identifier is an error class: 0x100 is "controller restarted", nor a remote frame,
+                # a request for the data that carries none: it made the next valid DriveCommand unusable).
                 self._drive_validity.update(E2EStatus.ERROR)
             return None
         name = decoded.name

@@ -328,6 +328,18 @@ def test_an_error_frame_is_not_a_broken_drive_command():
     assert _ecu_state(rig.ecu, ("rejects",)) == before
 
 
+def test_a_remote_frame_under_drive_commands_id_is_not_a_broken_drive_command():
+    """A remote frame asks for the data and carries none: rejected and counted, it changes nothing
+    else (it counted as an ERROR for DriveCommand's validity, which made the next valid
+    DriveCommand unusable and moved the car)."""
+    rig = _active_rig()
+    before = _ecu_state(rig.ecu, ("rejects",))
+    assert rig.ecu.receive(can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True,
+                                         dlc=8)) is None
+    assert sum(rig.ecu.rejects.values()) == 1
+    assert _ecu_state(rig.ecu, ("rejects",)) == before
+
+
 # What a rejected frame may change (bench/ecu/logic.py, REJECT_MAY_CHANGE): the counts and fault flags it
 # is reported by, and the E2E bookkeeping of its own message (checked per message below).
 _DIAGNOSTICS = ("rejects", "fault_flags")

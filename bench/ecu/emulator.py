@@ -131,6 +131,8 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench emulator") 
                         help="for the conformance suite's self-tests only (python -m bench ecu-check): disable exactly "
                              "one check: " + "; ".join(f"{k}: {v}" for k, v in DEFECTS.items()))
     args = parser.parse_args(argv)
+    if args.parent_pid is not None and args.parent_pid < 0:  # -5 ended at once, with exit 0
+        return _bad_input(f"--parent-pid: a process ID >= 0 (0: never end with a parent), got {args.parent_pid}")
 
     overrides = {} if args.watchdog_cycles is None else {"watchdog_cycles": args.watchdog_cycles}
     try:

@@ -77,3 +77,12 @@ def test_the_emulator_sent_sigterm_again_and_again_still_ends_cleanly(clock):
             break
         time.sleep(0.002)
     assert emulator.stop() == 0, emulator.stderr_text[-500:]
+
+
+def test_emulator_refuses_a_negative_parent_pid(capsys):
+    """--parent-pid -5 was taken: the emulator said READY and ended at once with exit 0."""
+    from bench.ecu.emulator import main
+
+    assert main(["--parent-pid", "-5", "--run-id", "unused"]) == 2
+    assert capsys.readouterr().err.strip() == ("actuator_emulator: --parent-pid: a process ID >= 0 (0: never end "
+                                               "with a parent), got -5")

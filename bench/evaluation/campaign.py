@@ -97,8 +97,21 @@ def check_layouts(text: str | None, default: Sequence[str]) -> list[str]:
     if not layouts:
         raise ConfigError("--layouts: give at least one layout (shipped name, file, random:SEED; LAYOUT@ROUTE)")
     for spec in layouts:
-        _base_layout(spec.partition("@")[0])
+        base, at, named = spec.partition("@")
+        layout = _base_layout(base)
+        if at:  # `paper@` ran seeded random routes instead of the named ones asked for
+            _named_routes(layout, base, named)
     return layouts
+
+
+def _named_routes(layout, spec: str, named: str) -> list[str]:
+    """The routes of `LAYOUT@ROUTE[+ROUTE]`, each one the layout has (else one line)."""
+    names = [r for r in named.split("+") if r]
+    missing = [r for r in names if r not in layout.routes]
+    if missing or not names:
+        raise ConfigError(f"--layouts: {spec}@{named}: no route {', '.join(missing) or '(none given after @)'} "
+                          f"(its routes: {', '.join(layout.routes) or 'none'})")
+    return names
 
 
 def campaign_layout(spec: str, n_routes: int, seed: int, min_mats: int = 6) -> str:
@@ -282,14 +295,10 @@ def plan_tasks(out: Path, layouts: Sequence[str], routes: int, arms: Sequence[Ar
     (out / "layouts").mkdir(parents=True, exist_ok=True)
     tasks: list[Task] = []
     for spec in layouts:
-        spec, _, named = spec.partition("@")
-        if named:
+        spec, at, named = spec.partition("@")
+        if at:
             layout = _base_layout(spec)
-            names = [r for r in named.split("+") if r]
-            missing = [r for r in names if r not in layout.routes]
-            if missing or not names:
-                raise ConfigError(f"layout {spec}: no route {', '.join(missing) or '(empty)'} "
-                                  f"(its routes: {', '.join(layout.routes) or 'none'})")
+            names = _named_routes(layout, spec, named)
             name, path = layout.name, spec  # a shipped name or a layout file: what RunConfig.layout takes
         else:
             text = campaign_layout(spec, routes, seed)

@@ -81,8 +81,12 @@ def test_named_routes_of_a_layout_and_seeded_ones_in_one_plan(tmp_path):
     tasks = plan_tasks(tmp_path, ["paper@default", "loop"], 2, arms, {})
     assert [(t.layout, t.route) for t in tasks] == [("paper", "default"), ("loop", "r0"), ("loop", "r1")]
     assert tasks[0].layout_file == "paper" and (tmp_path / "layouts" / "loop.yaml").is_file()
-    with pytest.raises(ConfigError, match="layout paper: no route nowhere"):
+    with pytest.raises(ConfigError, match="--layouts: paper@nowhere: no route nowhere"):
         plan_tasks(tmp_path, ["paper@nowhere"], 2, arms, {})
+    from bench.evaluation.campaign import check_layouts
+    with pytest.raises(ConfigError, match=r"--layouts: paper@: no route \(none given after @\)"):
+        check_layouts("paper@", ["paper"])  # it ran seeded random routes instead
+    assert check_layouts("paper@default,loop", ["paper"]) == ["paper@default", "loop"]
 
 
 def test_ablation_arms_sweep_around_the_training_value():

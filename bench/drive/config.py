@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import os
 import re
+import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -152,6 +154,11 @@ class RunConfig:
             raise ConfigError("out: give a folder (an empty path would write the run into the current folder)")
         if not isinstance(self.bus_kwargs, dict) or not all(isinstance(k, str) for k in self.bus_kwargs):
             raise ConfigError(f"bus_kwargs must be a mapping of option names to values, got {self.bus_kwargs!r}")
+        if self.gui and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                                 or os.environ.get("WAYLAND_DISPLAY")):
+            # PyBullet's GUI without one prints "cannot connect to X server" and ends the process
+            raise ConfigError("gui: PyBullet's window needs a display, and DISPLAY is not set (leave gui off, "
+                              "or --video for a recording of the run)")
         if self.camera_backend not in ("tiny", "homography"):
             raise ConfigError(f"camera_backend must be 'tiny' or 'homography', got {self.camera_backend!r}")
         unknown = set(self.capture_formats.split(",")) - {"log", "asc", "blf"}

@@ -80,6 +80,18 @@ def test_run_configs_own_checks_name_the_file_and_line(tmp_path, line, says):
     assert str(caught.value).startswith(f"{path}:2: {says}")
 
 
+def test_gui_without_a_display_is_one_line(tmp_path, monkeypatch):
+    """PyBullet's GUI without a display prints "cannot connect to X server" and ends the process."""
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    path = tmp_path / "run.yaml"
+    path.write_text("gui: true\n")
+    with pytest.raises(ConfigError, match=rf"^{path}:1: gui: PyBullet's window needs a display"):
+        build_config(path)
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert build_config(path).gui is True
+
+
 def test_strategy_is_the_one_list_of_strategies():
     from bench.cli.main import _strategies
     from bench.evaluation.campaign import default_arms

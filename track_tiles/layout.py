@@ -402,11 +402,17 @@ def _parse_routes(node: yaml.Node, layout: Layout) -> tuple[dict[str, RouteSpec]
             if not isinstance(data, dict):
                 raise ValueError(f"needs `start` and `goal`, got {data!r}")
             _known_keys(data, ("start", "goal"), "a route")
-            start = _parse_route_pose(data.get("start"), layout, need_heading=True)
-            goal = _parse_route_pose(data.get("goal"), layout, need_heading=True)
-            routes[name_node.value] = RouteSpec(name_node.value, start, goal)
         except (ValueError, AttributeError, TypeError) as exc:
             problems.append(Problem(f"route {name_node.value!r}: {exc}", line))
+            continue
+        poses = {}
+        for end in ("start", "goal"):  # each end's problem: validation reports every one at once
+            try:
+                poses[end] = _parse_route_pose(data.get(end), layout, need_heading=True)
+            except (ValueError, AttributeError, TypeError) as exc:
+                problems.append(Problem(f"route {name_node.value!r}: {end}: {exc}", line))
+        if len(poses) == 2:
+            routes[name_node.value] = RouteSpec(name_node.value, poses["start"], poses["goal"])
     return routes, problems
 
 

@@ -250,3 +250,11 @@ def test_route_keys_are_checked_and_headings_are_whole_words():
     words = LOOP + "routes:\n  r: {start: {cell: [1, 2], heading: east}, goal: {cell: [3, 2], heading: WEST}}\n"
     route = parse_layout(words, source="t.yaml").routes["r"]
     assert (route.start.heading, route.goal.heading) == (Side.E, Side.W)
+
+
+def test_a_routes_start_and_goal_problems_are_reported_together():
+    """Validation reports every problem at once: a bad goal was hidden behind a bad start."""
+    both = LOOP + "routes:\n  r: {start: {cell: [9, 9], heading: E}, goal: {cell: [1, 2]}}\n"
+    msg = str(_error(both))
+    assert "route 'r': start: cell [9, 9] is outside the 3x3 grid" in msg
+    assert "route 'r': goal: cell [1, 2] needs a `heading`" in msg

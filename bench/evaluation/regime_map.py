@@ -35,7 +35,7 @@ from track_tiles.generator import HOLDOUT_SEED_BASE
 
 from bench.evaluation.campaign import (Arm, base_settings, check_flags, check_layouts, check_settings, mean, numbers, plan_tasks, rates,
                                        report_errors, run_tasks, truthy)
-from bench.drive.regime import load_regime
+from bench.drive.regime import RANGES as REGIME_RANGES, load_regime
 from bench.output import OutputError, check_writable
 
 DEFAULT_PRESETS = ("robust", "paper")
@@ -43,8 +43,8 @@ DEFAULT_BRAKING = (1.0, 1.5, 2.0, 3.0, 4.5)  # m/s^2; today's ECU brakes at 3
 DEFAULT_TURN_DISTANCES = (0.3, 0.45, 0.6, 0.9, 1.2)  # m; the networks were trained at 0.6
 DEFAULT_LAYOUTS = ("paper@default", f"random:{HOLDOUT_SEED_BASE + 7}")
 DEFAULT_ROUTES = 8
-BRAKING_RANGE = "(0, 50] m/s^2"
-TURN_DISTANCE_RANGE = "(0, 10] m"
+BRAKING_RANGE = REGIME_RANGES["ecu_max_decel"]  # a cell's braking is its ECU's: the regime's own range
+TURN_DISTANCE_RANGE = REGIME_RANGES["turn_distance"]
 RESULTS = "results.csv"
 MAP_JSON = "regime_map.json"
 MAP_CSV = "regime_map.csv"

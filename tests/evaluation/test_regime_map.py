@@ -88,7 +88,8 @@ def test_grid_arms_set_the_three_knobs():
 
 
 @pytest.mark.parametrize("args, says", [
-    (["--braking", "0"], "--braking must be a finite number in (0, 50] m/s^2"),
+    (["--braking", "0"], "--braking must be a finite number in (0, 20] m/s^2"),
+    (["--braking", "30"], "--braking must be a finite number in (0, 20] m/s^2"),  # the ECU's range: it failed later
     (["--turn-distances", "0.3,x"], "--turn-distances must be a comma-separated list of numbers"),
     (["--ablations"], "--regime-map takes its regimes from --presets and has no --ablations"),
     (["--replot"], "holds no regime map to redraw"),

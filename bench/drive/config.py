@@ -239,7 +239,9 @@ def _typed(name: str, value: Any, default: Any, source: str) -> Any:
     if want is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if not isinstance(value, want) or isinstance(value, bool) != isinstance(default, bool):
-        raise ConfigError(f"{source}: `{name}` must be a {'mapping' if want is dict else want.__name__}, got {value!r}")
+        kind = {dict: "a mapping", int: "an integer", float: "a number", bool: "true or false", str: "text"}.get(
+            want, f"a {want.__name__}")
+        raise ConfigError(f"{source}: `{name}` must be {kind}, got {value!r}")
     shown = f"--{name.replace('_', '-')}" if source == "command line" else name
     if name in RUN_RANGES:  # here, where the file and line or the flag are still known
         allowed = RUN_RANGES[name]

@@ -189,8 +189,9 @@ def build_parser(prog: str = "python -m bench closed-loop") -> argparse.Argument
 def main(argv: list[str] | None = None, prog: str = "python -m bench closed-loop") -> int:
     ap = build_parser(prog)
     args = ap.parse_args(argv)
-    names = [n.strip().upper() for n in args.behaviors.split(",") if n.strip()]
-    bad = [n for n in names if n not in {b.name for b in NETWORKS}]
+    given = [n.strip() for n in args.behaviors.split(",") if n.strip()]
+    names = [n.upper() for n in given]
+    bad = [g for g, n in zip(given, names) if n not in {b.name for b in NETWORKS}]  # as typed
     problem = None
     if bad or not names:
         problem = (f"--behaviors: unknown {', '.join(bad) or '(empty)'} (known: "

@@ -4,6 +4,7 @@ type, one place that builds a run's plant config."""
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -90,6 +91,16 @@ def test_gui_without_a_display_is_one_line(tmp_path, monkeypatch):
         build_config(path)
     monkeypatch.setenv("DISPLAY", ":0")
     assert build_config(path).gui is True
+
+
+def test_a_wrong_type_says_what_it_must_be_in_words(tmp_path):
+    path = tmp_path / "run.yaml"
+    for line, says in (("seed: 1.5", "`seed` must be an integer, got 1.5"), ("time_limit: x", "`time_limit` must be "
+                                                                              "a number, got 'x'"),
+                       ("gui: 1", "`gui` must be true or false, got 1"), ("bus_kwargs: 5", "must be a mapping")):
+        path.write_text(line + "\n")
+        with pytest.raises(ConfigError, match=re.escape(says)):
+            build_config(path)
 
 
 def test_strategy_is_the_one_list_of_strategies():

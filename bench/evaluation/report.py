@@ -246,7 +246,39 @@ def _load_preset(run_dirs: Sequence[str | Path]) -> list[RunResult]:
                      key=lambda r: ORDER.index(r.name) if r.name in ORDER else len(ORDER))
     if not results:
         raise ReportError("no run folders given")
+    check_one_preset(results)
     return results
+
+
+def check_one_preset(results: Sequence[RunResult]) -> None:
+    """One preset's runs: each strategy once (the table has a row per strategy), all of one regime,
+    layout and route (the paper's checks compare them with each other); else a ReportError naming
+    the folders. Several presets: `--preset NAME=DIR ...` (write_combined_report)."""
+    seen: dict[str, Path] = {}
+    for r in results:
+        if r.name in seen:
+            raise ReportError(f"{seen[r.name]} and {r.folder}: both are runs of {r.name}; give one run folder per "
+                              "strategy (runs of several presets: --preset NAME=DIR,... per preset)")
+        seen[r.name] = r.folder
+    for key, what in (("regime", "presets (regimes)"), ("layout", "layouts"), ("route", "routes")):
+        values: dict[str, Path] = {}
+        for r in results:
+            if r.summary.get(key) is not None:  # a summary without it (older runs) says nothing against
+                values.setdefault(str(r.summary[key]), r.folder)
+        if len(values) > 1:
+            shown = ", ".join(f"{folder} ({value})" for value, folder in values.items())
+            raise ReportError(f"runs of different {what} in one report: {shown}; one report is of one preset's "
+                              "runs on one route (several presets: --preset NAME=DIR,... per preset)")
+
+
+def _header(results: Sequence[RunResult]) -> dict[str, str]:
+    """What the page's first lines say of the runs: a value all share, else each run's (not the first's)."""
+    header = {}
+    for k in ("layout", "route", "weights", "bus", "clock"):
+        values = {r.name: str(r.summary.get(k, "?")) for r in results}
+        header[k] = (next(iter(values.values())) if len(set(values.values())) == 1
+                     else "; ".join(f"{v} ({name})" for name, v in values.items()))
+    return header
 
 
 @dataclass
@@ -310,11 +342,10 @@ def write_report(run_dirs: Sequence[str | Path], out: str | Path, title: str = "
             "steering": _data_uri(steering_figure(r.series, f("steering"), f"{r.name}: steering and blend")),
             "switches": r.switches,
         })
-    first = results[0].summary
     page = _environment().get_template(TEMPLATE).render(
         title=title,
         preset=report.name,
-        first={k: str(first.get(k, "?")) for k in ("layout", "route", "weights", "bus", "clock")},
+        first=_header(results),
         rows=report.page_rows(),
         claims=report.claims,
         summary=claims_sentence(report.name or "this preset", report.claims),

@@ -29,6 +29,25 @@ PAPER_RATIO = 14.9 / 5.8  # transition / interpolation mean squared error, the p
 NETWORK_ENTRIES = ("TURN_LEFT", "TURN_RIGHT", "CROSS_CROSSING")  # switches that hand the car to a manoeuvre network
 
 
+# metrics.summarise's reasons of a drive the bench ended, not the car: Ctrl-C, a run folder that took
+# no more output ("stopped: ..."), the bench braking the car after a lost capture ("stopped: ..."), the
+# bench's own timing broken. Such a run says nothing about its strategy: a claim on it is null.
+NOT_A_RESULT = ("interrupted", "stopped: ", "bench overrun")
+
+
+def not_a_result(row: Mapping | None) -> str | None:
+    """Why a failed run is no result of its strategy (its reason), or None (it is one)."""
+    if row is None or row.get("result") != "failed":
+        return None
+    reason = str(row.get("reason") or "")
+    return reason if reason.startswith(NOT_A_RESULT) else None
+
+
+def _no_result_text(rows: Sequence[Mapping]) -> str:
+    return "; ".join(f"{r['strategy']} did not finish its drive ({not_a_result(r)}): it says nothing about the "
+                     "claim" for r in rows)
+
+
 def outcome_text(row: Mapping) -> str:
     result = row.get("result")
     if result == "clean":
@@ -101,6 +120,9 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
     basic = rows.get("basic")
     if basic is None:
         claims.append({"claim": "basic fails", "agrees": None, "text": "no basic run"})
+    elif not_a_result(basic):
+        claims.append({"claim": "basic fails at or right after the Follow Lane -> turn switch", "agrees": None,
+                       "text": _no_result_text([basic])})
     else:
         worst = _worst_entry(sw.get("basic", []))
         if basic["result"] == "failed":
@@ -125,12 +147,17 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
                        "text": "transition or interpolation did not run"})
     else:
         failed = [r for r in pair if r["result"] == "failed"]
-        text = "; ".join(f"{r['strategy']} {outcome_text(r)}" for r in pair)
+        unfinished = [r for r in failed if not_a_result(r)]
+        text = "; ".join(f"{r['strategy']} {outcome_text(r)}" for r in pair if r not in unfinished)
         for r in failed:
             last = _before_failure(r, sw.get(r["strategy"], []))
-            if last:
+            if last and r not in unfinished:
                 text += f"; {r['strategy']}'s last switch before: {entry_text(last)}"
-        claims.append({"claim": "transition and interpolation succeed", "agrees": not failed, "text": text})
+        if unfinished:
+            text = "; ".join(t for t in (_no_result_text(unfinished), text) if t)
+        # a real failure refutes the claim; a drive the bench ended can neither refute nor support it
+        agrees = False if len(failed) > len(unfinished) else (None if unfinished else True)
+        claims.append({"claim": "transition and interpolation succeed", "agrees": agrees, "text": text})
 
         tr, ip = pair
         claim = "interpolation's speed error is below transition's"
@@ -143,7 +170,9 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
             if tr.get("mse_after_launch") is not None and ip.get("mse_after_launch") is not None:
                 text += f"; after the launch {tr['mse_after_launch']:.4f} and {ip['mse_after_launch']:.4f}"
             if failed:  # a failed run's error is of the part of the route it drove
-                text = "not comparable, " + " and ".join(r["strategy"] for r in failed) + " failed: " + text
+                text = ("not comparable, " + " and ".join(
+                    f"{r['strategy']} {'did not finish its drive (' + not_a_result(r) + ')' if not_a_result(r) else 'failed'}"
+                    for r in failed) + ": " + text)
             elif ratio <= 1:
                 peaks = {k: max((m for m in sw.get(k, []) if m.get("peak_sq_error") is not None),
                                 key=lambda m: m["peak_sq_error"], default=None)
@@ -155,7 +184,10 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
 
     hybrid = rows.get("hybrid")
     others = [rows[k] for k in ("transition", "interpolation") if k in rows and rows[k].get("time_s")]
-    if hybrid is None or not others:
+    unfinished = [r for r in (hybrid, rows.get("transition"), rows.get("interpolation")) if not_a_result(r)]
+    if hybrid is not None and unfinished:  # no time of a drive the bench ended: hybrid may have been the slowest
+        claims.append({"claim": "hybrid is the slowest", "agrees": None, "text": _no_result_text(unfinished)})
+    elif hybrid is None or not others:
         claims.append({"claim": "hybrid is the slowest", "agrees": None, "text": "hybrid or the others did not run"})
     elif not hybrid.get("time_s"):
         claims.append({"claim": "hybrid is the slowest", "agrees": False, "text": f"hybrid {outcome_text(hybrid)}"})
@@ -194,6 +226,9 @@ def comparison_sentence(row: Mapping, rows: Mapping[str, Mapping], switches: Seq
         return (f"Beyond the paper: {outcome_text(row)}, {_or_na(row['violations'])} interface violations at "
                 f"switches{ref}.")
     ours = outcome_text(row)
+    if why := not_a_result(row):
+        return (f"Cannot tell: the drive did not finish ({why}), so it says nothing against the paper's result: "
+                f"{paper['text']}.")
     succeeded = row["result"] != "failed"
     if name == "basic":
         agree = "Agrees" if row["result"] != "clean" else "Differs"

@@ -241,3 +241,68 @@ def test_a_report_output_that_is_not_a_writable_file_is_one_line_and_writes_noth
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0], err
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def _set(folder, **summary):
+    data = json.loads((folder / "summary.json").read_text())
+    data.update(summary)
+    (folder / "summary.json").write_text(json.dumps(data))
+    return folder
+
+
+def test_one_report_refuses_a_strategy_twice_and_runs_of_other_presets_layouts_or_routes(tmp_path, capsys):
+    """Two basic runs kept one row (the other dropped) with the header of the dropped one; runs of
+    two presets were labelled with one and checked against each other."""
+    beh = ["FOLLOW_LANE"] * 10
+    a = _set(_run(tmp_path / "base" / "basic", "basic", True, [1.0] * 10, [1.0] * 10, beh), regime="robust")
+    b = _set(_run(tmp_path / "int1" / "basic", "basic", True, [1.0] * 10, [1.0] * 10, beh), regime="robust",
+             bus="udp_multicast")
+    with pytest.raises(ReportError, match=rf"{a} and {b}: both are runs of basic; give one run folder per strategy"):
+        write_report([a, b], tmp_path / "r.html")
+    c = _set(_run(tmp_path / "int1" / "interpolation", "interpolation", True, [1.0] * 10, [1.0] * 10, beh),
+             regime="paper")
+    with pytest.raises(ReportError, match=r"runs of different presets \(regimes\) in one report: .*base/basic "
+                                          r"\(robust\), .*int1/interpolation \(paper\)"):
+        write_report([a, c], tmp_path / "r.html")
+    for key, value, what in (("layout", "city", "layouts"), ("route", "r3", "routes")):
+        _set(c, regime="robust", **{key: value})
+        with pytest.raises(ReportError, match=f"runs of different {what} in one report"):
+            write_report([a, c], tmp_path / "r.html")
+        _set(c, layout="paper", route="default")
+    assert main(["report", str(a), str(b), "-o", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "both are runs of basic" in err[0], err
+    assert not (tmp_path / "r.html").exists()
+    # one preset's runs on other buses: the header names each run's, not the first's
+    _set(c, bus="udp_multicast")
+    text = write_report([a, c], tmp_path / "r.html").read_text()
+    assert "bus: test (basic); udp_multicast (interpolation)" in text
+
+
+@pytest.mark.parametrize("reason", ["interrupted", "stopped: cannot write to series.csv: No space left on device",
+                                    "bench overrun: a cycle started 150 ms late"])
+def test_a_drive_the_bench_ended_makes_no_paper_claim_false(tmp_path, reason):
+    """Ctrl-C during the hybrid drive made "hybrid is the slowest" false: it cannot tell."""
+    runs = _preset(tmp_path, False, 0, 1.1, 16.25)
+    _set(runs[3], success=False, reason=reason, time_to_destination=None)  # hybrid
+    write_report(runs, tmp_path / "report.html")
+    report = json.loads((tmp_path / "report.json").read_text())
+    claims = {c["claim"]: c for c in report["vs_paper"]}
+    hybrid = claims["hybrid is the slowest"]
+    assert hybrid["agrees"] is None and f"hybrid did not finish its drive ({reason})" in hybrid["text"], hybrid
+    assert report["runs"]["hybrid"]["vs_paper"].startswith("Cannot tell: the drive did not finish")
+    assert claims["basic fails at or right after the Follow Lane -> turn switch"]["agrees"] is True  # a real failure
+
+    for name in ("basic", "transition"):  # the other claims alike
+        _set(tmp_path / name, success=False, reason=reason, time_to_destination=None)
+    write_report(runs, tmp_path / "report.html")
+    claims = {c["claim"]: c for c in json.loads((tmp_path / "report.json").read_text())["vs_paper"]}
+    assert all(c["agrees"] is None for c in claims.values()), claims
+    assert "transition did not finish its drive" in claims["transition and interpolation succeed"]["text"]
+    assert "basic did not finish its drive" in claims["basic fails at or right after the Follow Lane -> turn "
+                                                      "switch"]["text"]
+    assert "transition did not finish its drive" in claims["interpolation's speed error is below transition's"]["text"]
+    _set(tmp_path / "interpolation", success=False, reason="left the road", time_to_destination=None)
+    write_report(runs, tmp_path / "report.html")  # a real failure of the pair still refutes "both succeed"
+    claims = {c["claim"]: c for c in json.loads((tmp_path / "report.json").read_text())["vs_paper"]}
+    assert claims["transition and interpolation succeed"]["agrees"] is False

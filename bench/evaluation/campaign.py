@@ -303,7 +303,15 @@ def run_campaign(out: str | Path, layouts: Sequence[str], routes: int, arms: Seq
                  workers: int, seed: int = 0, progress: bool = True, engine=None) -> tuple[list[dict], float]:
     """Plan the campaign, run what of it is not finished on `engine` (default the local worker
     processes), and keep table.md / table.json of the finished runs up to date (from the store)."""
+    from bench.evaluation.store import hold_folder
+
     out = Path(out)
+    with hold_folder(out):  # before plan_tasks rewrites layouts/: another campaign's runs read them
+        return _run_campaign(out, layouts, routes, arms, base, workers, seed, progress, engine)
+
+
+def _run_campaign(out: Path, layouts: Sequence[str], routes: int, arms: Sequence[Arm], base: dict,
+                  workers: int, seed: int, progress: bool, engine) -> tuple[list[dict], float]:
     tasks = plan_tasks(out, layouts, routes, arms, base, seed)
     t0 = time.perf_counter()
     rows: list[dict] = []
@@ -422,7 +430,8 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
                    help="emulator (default): each run on its own bus with its own emulator process")
     p.add_argument("--time-limit", type=float, default=90.0, help="simulated seconds per run (default 90)")
     p.add_argument("--weights", default="",
-                   help="networks' weights folder (default: the run's regime's, nets/weights/robust)")
+                   help="networks' weights folder (default: the regime's own, nets/weights/<regime>: "
+                        "--regime's, nets/weights/robust without it; with --regime-map each preset's)")
     p.add_argument("--figures", choices=[f.value for f in Figures], default=Figures.NOT_CLEAN.value,
                    help="which runs draw route.png, speed.png, path.png: not-clean (default: the runs a user "
                         "opens; a quarter of a short run's time and most of its bytes), all, none; "
@@ -504,11 +513,19 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
     except (WeightsError, ConfigError) as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
+    from bench.evaluation.store import hold_folder
+
     try:
         check_writable(args.out)  # before any worker starts
-    except OutputError as exc:
+        with hold_folder(args.out):  # one campaign per folder, refused before the engine starts
+            return _start(args, base, arms)
+    except (OutputError, ConfigError) as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
+
+
+def _start(args: argparse.Namespace, base: dict, arms: list[Arm]) -> int:
+    """The campaign of the checked command line, its engine started, its tables printed."""
     layouts = args.layouts.split(",")
     n = len(layouts) * args.routes * len(arms)
     from bench.evaluation.engines import EngineError, make_engine

@@ -21,6 +21,7 @@ limit and D the distance before the turn's instruction over which the strategy s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import sys
@@ -36,6 +37,7 @@ from track_tiles.generator import HOLDOUT_SEED_BASE
 from bench.evaluation.campaign import (Arm, base_settings, check_flags, check_layouts, check_settings, mean, numbers, plan_tasks, rates,
                                        report_errors, run_tasks, truthy)
 from bench.drive.regime import load_regime
+from bench.evaluation.store import hold_folder
 from bench.output import OutputError, check_writable
 
 DEFAULT_PRESETS = ("robust", "paper")
@@ -167,7 +169,12 @@ def write_map(out: Path, summary: dict, extra: dict | None = None) -> list[Path]
 def run_map(out: str | Path, grid: dict, facts: dict[str, RegimeFacts], base: dict, workers: int, seed: int = 0,
             progress: bool = True) -> tuple[list[dict], float, list[Path]]:
     """Every cell's runs through the campaign's runner; the map's outputs (also of an interrupted map)."""
-    out = Path(out)
+    with hold_folder(out):  # one writer of the folder, before plan_tasks rewrites its layouts
+        return _run_map(Path(out), grid, facts, base, workers, seed, progress)
+
+
+def _run_map(out: Path, grid: dict, facts: dict[str, RegimeFacts], base: dict, workers: int, seed: int,
+             progress: bool) -> tuple[list[dict], float, list[Path]]:
     arms = grid_arms(grid["presets"], grid["braking"], grid["turn_distances"], grid["strategies"])
     tasks = plan_tasks(out, grid["layouts"], grid["routes"], arms, base, seed)
     grid = {**grid, "routes_per_cell": len(tasks) // len(arms)}
@@ -230,8 +237,9 @@ def main_from_args(args: argparse.Namespace, strategies: list[str]) -> int:
     try:
         if args.ablations or args.regime is not None:
             raise ConfigError("--regime-map takes its regimes from --presets and has no --ablations")
-        if args.replot:
-            written = replot(out)
+        if args.replot:  # it rewrites the map's files: not while a map runs there (no folder: replot says so)
+            with hold_folder(out) if out.is_dir() else contextlib.nullcontext():
+                written = replot(out)
             print(f"regime map redrawn: {', '.join(str(p) for p in written)}")
             return 0
         presets = [s.strip() for s in args.presets.split(",") if s.strip()]
@@ -246,11 +254,19 @@ def main_from_args(args: argparse.Namespace, strategies: list[str]) -> int:
             check_settings({**base, **arm.settings, "strategy": arm.strategy})
         layouts = check_layouts(args.layouts, DEFAULT_LAYOUTS)
         check_writable(out)  # before any worker starts
+        grid = {"presets": presets, "braking": braking, "turn_distances": tds, "strategies": strategies,
+                "layouts": layouts, "routes": args.routes or DEFAULT_ROUTES}
+        with hold_folder(out):  # one campaign or map per folder, refused before its header
+            return _run(args, grid, facts, base, out)
     except (ConfigError, OutputError) as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
-    grid = {"presets": presets, "braking": braking, "turn_distances": tds, "strategies": strategies,
-            "layouts": layouts, "routes": args.routes or DEFAULT_ROUTES}
+
+
+def _run(args: argparse.Namespace, grid: dict, facts: dict[str, RegimeFacts], base: dict, out: Path) -> int:
+    """The map of the checked command line, its folder held."""
+    presets, braking, tds, strategies, layouts = (grid[k] for k in ("presets", "braking", "turn_distances",
+                                                                    "strategies", "layouts"))
     cells = len(presets) * len(braking) * len(tds) * len(strategies)
     print(f"regime map: {len(presets)} presets x {len(braking)} braking limits x {len(tds)} Turn Distances x "
           f"{len(strategies)} strategies = {cells} cells, each on the routes of {', '.join(layouts)} "

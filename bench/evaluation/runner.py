@@ -61,6 +61,25 @@ def run_key(task) -> tuple[str, str]:
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:32], weights
 
 
+def route_keys(tasks: list) -> dict[tuple[str, str], str | None]:
+    """Per (layout file, route name) what the run drives, whatever the names: a hash of the layout's
+    grid and the route's start and goal (seeded routes of another --seed share names, not routes)."""
+    from track_tiles.layout import load_layout
+
+    layouts = {t.layout_file: load_layout(t.layout_file) for t in tasks}  # not cached: campaign files change
+    keys = {}
+    for t in tasks:
+        layout = layouts[t.layout_file]
+        spec = layout.routes.get(t.route)
+        if spec is None:  # not a route of its layout (the planner gives none such): unknown, paired by name
+            keys[(t.layout_file, t.route)] = None
+            continue
+        text = json.dumps([layout.content_hash, [spec.start.cell, str(spec.start.heading)],
+                           [spec.goal.cell, str(spec.goal.heading)]])
+        keys[(t.layout_file, t.route)] = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return keys
+
+
 def retry_after(errors: list[str]) -> bool:
     """Whether a run whose attempts ended with `errors` ("" = no error) is tried again."""
     if not errors[-1] or errors[-1] == "interrupted" or len(errors) >= MAX_ATTEMPTS:
@@ -82,8 +101,9 @@ def run_tasks(tasks: list, workers: int, progress: bool, rows: list[dict], resul
     engine = engine or LocalEngine(workers)
     keys = {t.out: run_key(t) for t in tasks}
     store = ResultsStore(out)
-    store.write_plan([{"run_hash": keys[t.out][0], "layout": t.layout, "route": t.route, "arm": t.arm.name}
-                      for t in tasks])
+    routes = route_keys(tasks)
+    store.write_plan([{"run_hash": keys[t.out][0], "layout": t.layout, "route": t.route, "arm": t.arm.name,
+                       "route_key": routes[(t.layout_file, t.route)]} for t in tasks])
     stored = store.stored_hashes()
     counts = {"planned": len(tasks), "resumed": 0, "ran": 0, "retried": 0, "errors": 0, "bytes": 0}
     code = code_hash()
@@ -123,7 +143,9 @@ def run_tasks(tasks: list, workers: int, progress: bool, rows: list[dict], resul
                     store.add(marker["row"], Path(task.out), extra(task, 0, None, marker))
             else:
                 todo.append(task)
-        bar.reset(total=len(todo))
+        # the resumed runs shown done (4/4 when all were) but left out of the rate and the ETA
+        bar.reset(total=len(tasks))
+        bar.initial = bar.n = bar.last_print_n = counts["resumed"]
         bar.set_postfix({"resumed": counts["resumed"]}, refresh=False)
         attempts: dict[str, list[str]] = {}
         try:

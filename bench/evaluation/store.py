@@ -4,26 +4,36 @@
                                         every RunConfig field (config_<name>), config.json and
                                         summary.json whole (config_json, summary_json)
     OUT/results/series/part-*.parquet   every run's series.csv, a run_hash column first
-    OUT/results/plan.parquet            the campaign's planned runs (run_hash, layout, route, arm)
+    OUT/results/plan.parquet            the campaign's planned runs (run_hash, layout, route, arm,
+                                        route_key: a hash of the layout's grid and the route's
+                                        start and goal, what `eval compare` pairs runs by)
 
 Parquet (pyarrow) rather than an embedded database: a folder of immutable files appended as runs
-finish (a crash loses no written part, nothing to lock, one writer), read alike by pandas,
+finish (a crash loses no written part, one writer: `hold_folder` makes sure), read alike by pandas,
 DuckDB, Polars and Spark without the bench, copied or merged by copying files. A run's row is
 written only after its run folder is whole, in batches (`flush_s`, `flush_runs`), so the driver
 holds at most one batch of series. A run re-run in the same campaign (a retry, a changed
 configuration) has a newer row: readers take the latest row per run hash, of the planned ones
 (`current_runs`).
+
+One writer per folder: a campaign (or regime map) holds an exclusive `flock` on OUT/.campaign.lock
+for its whole life (`hold_folder`); a second one on the same folder is refused with one line, not
+left to delete the first's run folders and mix its rows. The kernel drops the lock when the
+holder exits, also on a crash or a kill, so a dead campaign never leaves its folder locked.
+A damaged part file or plan (truncated, not Parquet) is a ConfigError naming the file.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import time
 import uuid
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import pyarrow as pa
 import pyarrow.csv as pacsv
@@ -33,9 +43,41 @@ import pyarrow.parquet as pq
 from bench.drive.config import RunConfig
 from bench.drive.run_folder import CONFIG, SERIES, SUMMARY
 from bench.output import writing
+from selector.config_checks import ConfigError
 
 RESULTS = "results"
 PLAN = "plan.parquet"
+LOCK = ".campaign.lock"
+_HELD: dict[Path, int] = {}  # folders this process holds (hold_folder is reentrant: main, then run_campaign)
+
+
+@contextlib.contextmanager
+def hold_folder(out: str | os.PathLike) -> Iterator[None]:
+    """`out` for this process alone while inside: an exclusive, non-blocking flock on OUT/.campaign.lock
+    (its pid written in it, for the message); a ConfigError when another process holds it."""
+    folder = Path(out).resolve()
+    if folder in _HELD:  # already ours (the command line took it before run_campaign)
+        yield
+        return
+    path = folder / LOCK
+    with writing(path):
+        folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 32).decode(errors="replace").strip()
+        os.close(fd)
+        raise ConfigError(f"--out {out}: another campaign{f' (pid {holder})' if holder else ''} is writing to this "
+                          "folder; wait for it to end or give another --out") from None
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        _HELD[folder] = fd
+        yield
+    finally:
+        _HELD.pop(folder, None)
+        os.close(fd)  # closing the descriptor releases the flock
 
 _CAMPAIGN = [("run_hash", pa.string()), ("layout", pa.string()), ("route", pa.string()), ("arm", pa.string()),
              ("strategy", pa.string()), ("regime", pa.string()), ("ecu_max_decel", pa.float64()),
@@ -120,16 +162,18 @@ class ResultsStore:
         self._last = time.monotonic()
 
     def write_plan(self, plan: Sequence[dict]) -> None:
-        """The planned runs (run_hash, layout, route, arm): the rows a table and a comparison read."""
-        names = ("run_hash", "layout", "route", "arm")
-        _write_atomic(pa.table({k: pa.array([p[k] for p in plan], pa.string()) for k in names}), self.root / PLAN)
+        """The planned runs (run_hash, layout, route, arm, route_key: what the route is, by content):
+        the rows a table and a comparison read."""
+        names = ("run_hash", "layout", "route", "arm", "route_key")
+        _write_atomic(pa.table({k: pa.array([p.get(k) for p in plan], pa.string()) for k in names}),
+                      self.root / PLAN)
 
     def stored_hashes(self) -> set[str]:
         """The run hashes that have a row in the store (what a resumed campaign need not re-add)."""
         if not (self.root / "runs").is_dir():
             return set()
-        return set(ds.dataset(self.root / "runs", format="parquet", schema=RUN_SCHEMA)
-                   .to_table(columns=["run_hash"]).column("run_hash").to_pylist())
+        return set(_read(self.root / "runs", lambda: ds.dataset(self.root / "runs", format="parquet", schema=RUN_SCHEMA)
+                         .to_table(columns=["run_hash"])).column("run_hash").to_pylist())
 
     def add(self, row: dict, folder: Path, extra: dict) -> bool:
         """A finished run's row (campaign fields `extra` on top), its config.json and summary.json
@@ -177,10 +221,11 @@ def current_runs(out: str | os.PathLike, columns: Sequence[str] | None = None) -
     root = Path(out) / RESULTS
     if not (root / "runs").is_dir():
         return []
-    planned = set(pq.read_table(root / PLAN, columns=["run_hash"]).column("run_hash").to_pylist()) \
-        if (root / PLAN).is_file() else None
+    planned = set(_read(root / PLAN, lambda: pq.read_table(root / PLAN, columns=["run_hash"]))
+                  .column("run_hash").to_pylist()) if (root / PLAN).is_file() else None
     want = None if columns is None else list(dict.fromkeys(["run_hash", "finished_at", *columns]))
-    table = ds.dataset(root / "runs", format="parquet", schema=RUN_SCHEMA).to_table(columns=want)
+    table = _read(root / "runs", lambda: ds.dataset(root / "runs", format="parquet", schema=RUN_SCHEMA)
+                  .to_table(columns=want))
     latest: dict[str, dict] = {}
     for row in sorted(table.to_pylist(), key=lambda r: r["finished_at"]):
         if planned is None or row["run_hash"] in planned:
@@ -194,9 +239,49 @@ def read_series(out: str | os.PathLike, run_hash: str) -> pa.Table:
     parts = sorted(root.glob("*.parquet")) if root.is_dir() else []
     if not parts:
         return pa.table({})
-    schema = pa.unify_schemas([pq.read_schema(p) for p in parts], promote_options="permissive")
-    table = ds.dataset(parts, format="parquet", schema=schema).to_table(filter=ds.field("run_hash") == run_hash)
+    table = _read(root, lambda: ds.dataset(parts, format="parquet", schema=pa.unify_schemas(
+        [pq.read_schema(p) for p in parts], promote_options="permissive")).to_table(
+        filter=ds.field("run_hash") == run_hash))
     return table.drop_columns(["run_hash"])
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+
+def _damaged(path: Path, exc: BaseException) -> ConfigError:
+    """The error of a store that did not read: the file at fault (the first part whose footer does not
+    read, else `path` itself) and what is wrong with it, in one line."""
+    parts = sorted(path.glob("*.parquet")) if path.is_dir() else [path]
+    for part in parts:
+        try:
+            pq.read_metadata(part)
+        except (pa.ArrowException, OSError, ValueError) as bad:
+            exc, path = bad, part
+            break
+    if path.is_dir():  # every footer reads: the parts disagree in their columns, or a row group is damaged
+        return ConfigError(f"{path}: the results store's part files do not read together ({_first_line(exc)})")
+    advice = {"runs": "remove it and run the campaign again: its finished run folders add their rows again",
+              "series": "remove or restore it (the run folders keep every run's series.csv)"}.get(
+        path.parent.name, "run the campaign again: it writes the plan anew" if path.name == PLAN
+        else "remove or restore it")
+    return ConfigError(f"{path}: damaged results store file ({_first_line(exc)}); {advice}")
+
+
+def _read(path: Path, read):
+    """`read()` of the store's `path` (a part folder or the plan); a damaged file is one ConfigError naming it."""
+    try:
+        return read()
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise _damaged(path, exc) from None
+
+
+def check_store(out: str | os.PathLike) -> None:
+    """Every part file and the plan of the store in `out` readable as Parquet (their footers and
+    schemas), before another engine (DuckDB) reads them; else the ConfigError naming the file."""
+    root = Path(out) / RESULTS
+    for path in [*iter_parts(out, "runs"), *([root / PLAN] if (root / PLAN).is_file() else [])]:
+        _read(path, lambda: pq.read_schema(path))
 
 
 def iter_parts(out: str | os.PathLike, kind: str = "runs") -> Iterable[Path]:

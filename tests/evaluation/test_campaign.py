@@ -116,3 +116,11 @@ def test_each_bad_flag_is_one_line_naming_it_and_exit_2_before_any_run(tmp_path,
     assert done.returncode == 2, done
     assert done.stderr.strip().splitlines() == [done.stderr.strip()] and says in done.stderr, done.stderr
     assert not (tmp_path / "c" / "runs").exists()
+
+
+def test_the_weights_default_is_said_to_be_the_regimes():
+    """`eval --help` said nets/weights/robust even with --regime paper."""
+    from bench.evaluation.campaign import build_parser
+
+    text = " ".join(build_parser().format_help().split())
+    assert "(default: the regime's own, nets/weights/<regime>: --regime's, nets/weights/robust without it" in text

@@ -35,7 +35,7 @@ def test_cli_names_an_unknown_network(capsys):
     from bench.evaluation.closed_loop import main
 
     assert main(["--behaviors", "turn_right,reverse"]) == 2
-    assert "unknown REVERSE" in capsys.readouterr().err
+    assert "unknown reverse (known: follow_lane" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args, names", [

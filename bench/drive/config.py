@@ -340,8 +340,8 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
     try:
         return RunConfig(**values)
     except ConfigError as exc:  # a check of RunConfig's own: say where the value it names came from
-        named = [k for k in origin if re.match(rf"`?{k}`?\b", str(exc))]
-        if named and not str(exc).startswith(origin[named[0]]):
+        named = [k for k in origin if re.match(rf"`?{k}`?\b", str(exc)) and origin[k] != "command line"]
+        if named:  # a file's value (a flag's names itself)
             raise ConfigError(f"{origin[max(named, key=len)]}: {exc}") from None
         raise
 

@@ -196,12 +196,20 @@ class HostLocalUdpMulticastBus(UdpMulticastBus):
     def __init__(self, channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv6, port: int = UDP_MULTICAST_DEFAULT_PORT,
                  hop_limit: int = 1, receive_own_messages: bool = False, fd: bool = True, *,
                  receive_buffer: int = RECEIVE_BUFFER_BYTES, node: str | None = None, **kwargs: Any) -> None:
+        # Checked before python-can's bus exists: its own check (a ValueError out of the half-built
+        # bus) left a bus behind that was "not properly shut down".
+        try:
+            version = ipaddress.ip_address(channel).version
+        except ValueError:
+            raise can.CanInitializationError(f"udp_multicast channel {channel!r} is not an IP address") from None
+        if isinstance(port, bool) or not isinstance(port, int) or not 0 < port < 65536:
+            raise can.CanInitializationError(f"udp_multicast port {port!r} is not a UDP port number")
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, receive_own_messages=False, fd=fd,
                          **kwargs)
         self._tx: socket.socket | None = None
         stock = self._multicast
         try:
-            ifindex, ifname = (_multicast_interface(channel, port) if ipaddress.ip_address(channel).version == 6
+            ifindex, ifname = (_multicast_interface(channel, port) if version == 6
                                else (0, ""))
             self._multicast = _PinnedMulticastSocket(channel, port, hop_limit, ifindex, receive_buffer)
             stock.shutdown()

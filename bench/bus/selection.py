@@ -180,6 +180,8 @@ class BusConfig:
 
     def describe(self) -> str:
         """One line for a run's output and results, e.g. 'socketcan vcan0'."""
+        if self.interface == "udp_multicast" and not _looks_like_multicast_group(self.channel):
+            return f"udp_multicast [{self.channel}] (not a multicast group)"  # for the error that says so
         if self.interface == "udp_multicast":
             text = f"udp_multicast [{self.channel}]:{self.port}"
             scope = multicast_scope(str(self.channel))
@@ -285,10 +287,42 @@ def resolve_bus_config(interface: str | None = None, channel: Any = None, *, run
     any other channel given without an interface is taken as a SocketCAN channel.
     """
     try:
-        return _resolve(interface, channel, run_id=run_id, context=context, config_path=config_path, **kwargs)
+        config = _resolve(interface, channel, run_id=run_id, context=context, config_path=config_path, **kwargs)
     except can.CanInterfaceNotImplementedError as exc:  # python-can's config named an interface it lacks
         raise BusUnavailable(f"CAN bus: {exc} (from -i/--interface, CAN_INTERFACE, CAN_CONFIG or ~/can.conf; "
                              f"python-can knows {', '.join(sorted(can.VALID_INTERFACES))})") from None
+    except json.JSONDecodeError as exc:  # python-can reads CAN_CONFIG with json.loads
+        name = f"CAN_CONFIG_{context}" if context else "CAN_CONFIG"
+        raise BusUnavailable(f"CAN bus: {name} is not JSON ({exc})") from None
+    except (ValueError, TypeError) as exc:  # python-can's own checks, e.g. "Port config must be a number!"
+        raise BusUnavailable(f"CAN bus: {exc} {_WHERE}") from None
+    if (problem := bus_config_problem(config)) is not None:
+        raise BusUnavailable(f"CAN bus: {problem} {_WHERE}")
+    return config
+
+
+_WHERE = "(from -i/--interface, -c/--channel, -b/--bitrate, --bus-kwargs, CAN_* variables or ~/can.conf)"
+
+
+def bus_config_problem(config: BusConfig) -> str | None:
+    """What python-can would only find when the bus opens (or never): a udp_multicast channel that
+    is no multicast group, a port outside 1..65534, a bitrate that is not a positive whole number.
+    None when there is none of these."""
+    if config.interface == "udp_multicast":
+        try:
+            multicast = ipaddress.ip_address(str(config.channel)).is_multicast
+        except ValueError:
+            multicast = False
+        if not multicast:
+            return f"udp_multicast channel {config.channel!r} is not an IP multicast group (e.g. ff11:7079:6e74::1)"
+        port = config.kwargs.get("port", UDP_MULTICAST_DEFAULT_PORT)
+        if isinstance(port, bool) or not isinstance(port, int) or not 0 < port < 65535:
+            return f"port {port!r} is not a UDP port number in 1..65534"
+    for key in ("bitrate", "data_bitrate"):
+        value = config.kwargs.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value <= 0):
+            return f"{key} {value!r} is not a positive whole number of bit/s"
+    return None
 
 
 def _resolve(interface: str | None, channel: Any, *, run_id: str | None, context: str | None,

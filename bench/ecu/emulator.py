@@ -137,12 +137,12 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench emulator") 
         overrides["limits"] = limits_from_args(args)
         codec = load_codec(args.dbc, receives=ActuatorEcu.RECEIVES, sends=ActuatorEcu.SENDS)
         ecu_config = EcuConfig.from_dbc(codec, **overrides)
+        config = config_from_args(args)  # a bus configuration python-can refuses: one line (BusUnavailable)
     except (DbcError, ConfigError) as exc:
         return _bad_input(str(exc))
     except ValueError as exc:
         return _bad_input(f"--watchdog-cycles: {exc}")
     ecu = make_ecu(codec, ecu_config, lockstep=args.clock == "lockstep", defect=args.defect)
-    config = config_from_args(args)
     stop_flag = [False]
 
     def on_signal(signum, frame):

@@ -225,6 +225,64 @@ def test_probe_bus_turns_a_bus_that_does_not_open_into_one_line():
     probe_bus(udp_config())  # one that opens: opened and closed, nothing raised
 
 
+@pytest.mark.parametrize("args, env, says", [
+    ({"port": "abc"}, {}, "Port config must be a number"),
+    ({"port": "99999999"}, {}, "Port config must be inside 0-65535"),
+    ({"interface": "udp_multicast", "channel": "notanaddress"}, {}, "channel 'notanaddress' is not an IP multicast"),
+    ({"interface": "udp_multicast", "channel": "10.0.0.1"}, {}, "channel '10.0.0.1' is not an IP multicast"),
+    ({}, {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "zzz"}, "channel 'zzz' is not an IP multicast"),
+    ({}, {"CAN_CONFIG": "{bad"}, "CAN_CONFIG is not JSON"),
+    ({"bitrate": -5}, {}, "bitrate -5 is not a positive whole number"),
+    ({"bitrate": 0}, {}, "bitrate 0 is not a positive whole number"),
+    ({"interface": "virtual", "channel": "x", "data_bitrate": -1}, {}, "data_bitrate -1 is not a positive"),
+    ({}, {"CAN_INTERFACE": "virtual", "CAN_BITRATE": "-250000"}, "bitrate -250000 is not a positive"),
+])
+def test_a_bus_configuration_python_can_refuses_is_one_line(monkeypatch, args, env, says):
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    with pytest.raises(BusUnavailable, match=r"^CAN bus: .*" + says) as caught:
+        resolve_bus_config(run_id="r-bad", **args)
+    assert "\n" not in str(caught.value)
+
+
+def test_a_positive_bitrate_is_kept():
+    assert resolve_bus_config("virtual", "x", bitrate=500000).kwargs["bitrate"] == 500000
+
+
+def test_the_host_local_bus_refuses_a_channel_that_is_no_address_and_leaves_no_bus_behind(caplog):
+    import gc
+
+    with pytest.raises(can.CanInitializationError, match="'zzz' is not an IP address"):
+        HostLocalUdpMulticastBus(channel="zzz", port=23001)
+    gc.collect()
+    assert "not properly shut down" not in caplog.text
+    with pytest.raises(can.CanInitializationError, match="could not open udp_multicast \\[zzz\\]"):
+        open_bus(BusConfig("udp_multicast", "zzz", {"port": 23001}))  # describe() of it does not raise
+
+
+@pytest.mark.parametrize("argv, env, says", [
+    (["bus", "--bus-kwargs", "port=abc"], {}, "Port config must be a number"),
+    (["bus", "-b", "-5"], {}, "bitrate -5"),
+    (["ecu-check", "--bus-kwargs", "port=99999999"], {}, "Port config must be inside"),
+    (["emulator"], {"CAN_CONFIG": "{bad"}, "CAN_CONFIG is not JSON"),
+    (["command-centre", "--goal", "1,1", "-i", "udp_multicast", "-c", "notanaddress"], {}, "'notanaddress'"),
+    (["replay", "bus", "--no-progress", "LOG"], {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "zzz"}, "'zzz'"),
+    (["run", "--pilot", "expert", "-i", "udp_multicast", "-c", "notanaddress"], {}, "'notanaddress'"),
+])
+def test_a_bad_bus_configuration_is_one_line_and_exit_2_on_every_entry_point(tmp_path, argv, env, says):
+    log = tmp_path / "one.log"
+    log.write_text("(1.0) vcan0 123#00\n")
+    out = tmp_path / "out"
+    argv = [str(log) if a == "LOG" else a for a in argv] + (["--out", str(out)] if argv[0] == "run" else [])
+    run = subprocess.run([sys.executable, "-m", "bench", *argv], cwd=REPO, capture_output=True, text=True,
+                         timeout=120, env={k: v for k, v in os.environ.items() if k not in CAN_ENV} | env)
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr and "not properly shut down" not in run.stderr
+    errors = [line for line in run.stderr.splitlines() if "CAN bus:" in line]
+    assert len(errors) == 1 and says in errors[0], run.stderr
+    assert not out.exists() or not any(out.rglob("*"))
+
+
 @pytest.mark.parametrize("argv, env", [
     (["run", "--layout", "loop", "--strategy", "basic", "-i", "socketcan", "-c", "vcan-no-such"], {}),
     (["run", "--layout", "loop", "--strategy", "basic"], {"CAN_INTERFACE": "bogus"}),

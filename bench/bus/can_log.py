@@ -58,7 +58,8 @@ def _candump_problem(text: str) -> str:
 
 
 def read_candump(path: str | Path) -> list[can.Message]:
-    """Every frame of a candump `.log`, checked line by line (python-can's CanutilsLogReader per line).
+    """Every frame of a candump `.log`, checked line by line (python-can's CanutilsLogReader per line,
+    then `frame_problem`, as every other format).
     A last line without its newline is rejected: a writer stopped in the middle of it (a full disk,
     a kill), and what is left may still parse as another frame (`123#000000` of `123#00000000`)."""
     path = Path(path)
@@ -79,9 +80,13 @@ def read_candump(path: str | Path) -> list[can.Message]:
                 raise LogFormatError(f"{path}:{lineno}: a CAN FD frame cannot have {len(match['fd_data']) // 2} "
                                      f"data bytes: {text[:120]!r}")
             try:
-                messages.extend(can.CanutilsLogReader(io.StringIO(text + "\n")))
+                frames = list(can.CanutilsLogReader(io.StringIO(text + "\n")))
             except Exception as exc:
                 raise LogFormatError(f"{path}:{lineno}: {exc}: {text[:120]!r}") from exc
+            for msg in frames:  # the same check as every other format's (e.g. 800#00: no 11-bit ID)
+                if (problem := frame_problem(msg)) is not None:
+                    raise LogFormatError(f"{path}:{lineno}: {problem}: {text[:120]!r}")
+            messages.extend(frames)
     return messages
 
 

@@ -12,8 +12,9 @@ whatever channel the log names. `--id`/`--exclude-id` choose frames by (hex) arb
 only the pilot's and the plant's frames when a real ECU is to answer with its own. Error frames
 are skipped (no interface sends them).
 
-A `.log` is checked line by line before anything is sent; a malformed line, or a last line
-without its newline (torn by a full disk or a killed writer), stops the replay with `LOG:LINE: ...`.
+A `.log` is checked line by line before anything is sent; a malformed line, a frame no bus
+carries (an ID beyond its bits), or a last line without its newline (torn by a full disk or a
+killed writer), stops the replay with `LOG:LINE: ...`.
 """
 
 from __future__ import annotations

@@ -411,6 +411,24 @@ def test_replay_names_file_and_line_of_a_malformed_log(tmp_path):
     assert "sent" not in proc.stdout
 
 
+@pytest.mark.parametrize("line, problem", [("(1.1) vcan0 800#00", "the ID does not fit in 11 bits"),
+                                           ("(1.1) vcan0 FFF#R8", "the ID does not fit in 11 bits")])
+def test_a_candump_line_with_a_frame_no_bus_carries_is_refused_with_its_line(tmp_path, line, problem):
+    """The .log reader parsed these (a standard ID of 12 bits) without the frame check the other
+    formats get; `replay bus` then sent the first line and died on the second, exit 1."""
+    log = tmp_path / "bad800.log"
+    log.write_text(f"(1.0) vcan0 123#00\n{line}\n")
+    with pytest.raises(LogFormatError, match=re.escape(f"{log}:2: {problem}: ")):
+        read_log(log)
+    config = udp_config()
+    with open_bus(config, node="listener") as listener:
+        proc = subprocess.run([sys.executable, "-m", "bench.bus.replay", str(log), "--no-progress",
+                               *config.to_cli_args()], capture_output=True, text=True, timeout=30, env=child_env())
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.strip() == f"replay: {log}:2: {problem}: {line!r}"
+        assert listener.recv(timeout=0.3) is None  # nothing sent, not even the good first line
+
+
 def test_read_candump_accepts_what_candump_writes_and_names_bad_lines(tmp_path):
     log = tmp_path / "kinds.log"
     log.write_text("(1700000000.000001) can0 123#DEADBEEF\n"       # candump -l, no direction

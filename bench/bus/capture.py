@@ -53,7 +53,7 @@ from can_dbc.codec import Codec
 from .bus_time import LockstepStamps
 
 LOCKSTEP_CYCLE_S = Codec().cycle_time_s("VehicleState")  # a lockstep log's stamps advance by this per plant cycle
-from .selection import BusConfig, add_bus_arguments, config_from_args, open_bus
+from .selection import BusConfig, BusUnavailable, add_bus_arguments, config_from_args, open_bus, refuse_in_process_bus
 from bench.output import OutputError, WholeLineFile
 
 FORMATS = ("log", "asc", "blf")
@@ -446,8 +446,12 @@ def main(argv: list[str] | None = None) -> int:
     parent = os.getppid() if args.parent_pid is None else args.parent_pid
     try:
         config = config_from_args(args)
+        refuse_in_process_bus(config, "the capture records what other processes send")
         run_capture(config, args.out, formats, name=args.name, log_channel=args.log_channel,
                     parent_pid=parent or None, ignore_sigint=args.ignore_sigint, lockstep=args.clock == "lockstep")
+    except BusUnavailable as exc:  # bad input: one line, exit 2, as every entry point
+        print(f"capture: {exc}", file=sys.stderr)
+        return 2
     except (can.CanError, OSError, ValueError, OutputError) as exc:
         print(f"capture: {exc}", file=sys.stderr)
         return 1

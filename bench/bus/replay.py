@@ -34,7 +34,7 @@ from selector.config_checks import ConfigError, finite_number
 
 from bench.arguments import OneLineErrorParser
 
-from .selection import BusConfig, add_bus_arguments, config_from_args, open_bus
+from .selection import BusConfig, add_bus_arguments, config_from_args, open_bus, refuse_in_process_bus
 
 
 from .can_log import LogFormatError, read_log
@@ -140,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     frames = select_frames(messages, args.ids, args.exclude_ids)
     config: BusConfig = config_from_args(args)
+    refuse_in_process_bus(config, "replay bus plays the log to other processes")
     recorded = frames[-1].timestamp - frames[0].timestamp if frames else 0.0
     timing = (f"back to back, {args.gap * 1e3:g} ms apart" if args.ignore_timestamps
               else f"recorded timing, {recorded:.3f} s at speed {args.speed:g}x")

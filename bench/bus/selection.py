@@ -400,6 +400,16 @@ def open_bus(config: BusConfig, *, receive_own: bool = False, node: str | None =
         raise can.CanInitializationError(f"could not open {config.describe()}{who}: {exc}") from exc
 
 
+def refuse_in_process_bus(config: BusConfig, why: str) -> None:
+    """BusUnavailable (one line) for python-can's `virtual` bus where another process must hear it:
+    that bus exists only inside one process, so the other process would never hear a frame and the
+    run would fail for a reason it cannot name (e.g. "actuator ECU lost"). `why` says who needs it.
+    In-process use (tests, tools that open two buses in one process) goes on working."""
+    if config.interface == "virtual":
+        raise BusUnavailable(f"CAN bus: python-can's virtual bus exists only inside one process, and {why}; "
+                             f"use udp_multicast (the host-local bus) or socketcan")
+
+
 def probe_bus(config: BusConfig, node: str = "BENCH") -> None:
     """Open the bus and close it again: BusUnavailable (one line) if it cannot be opened, so that a
     run says so before it starts its emulator and capture processes."""

@@ -24,7 +24,7 @@ from nets.weights import WeightsError
 from track_tiles.layout import LayoutError
 
 from bench.bus.capture import OnCaptureLoss
-from bench.bus.selection import add_bus_arguments, probe_bus
+from bench.bus.selection import add_bus_arguments, probe_bus, refuse_in_process_bus
 from bench.drive.config import Clock, EcuKind, Figures, PilotKind, RunConfig, build_config, file_keys
 from bench.output import OutputError, check_writable, writing
 
@@ -195,7 +195,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from bench.drive.run import (RunInterrupted, RunOutputError, drive_configured, format_route, prepare,  # PyBullet
                                  run_bus_config)
     if base.ecu is not EcuKind.INPROCESS:
-        probe_bus(run_bus_config(base))  # a bus that does not open: one line, before anything is written
+        bus = run_bus_config(base)
+        refuse_in_process_bus(bus, f"--ecu {base.ecu.value} talks to an ECU and a capture in other processes")
+        probe_bus(bus)  # a bus that does not open: one line, before anything is written
 
     first = prepare(plan[0][1][0])
     print(f"layout   {first.layout.name}: {first.layout.cols} x {first.layout.rows} mats ({first.layout.source})")

@@ -37,7 +37,7 @@ import can
 from can_dbc.codec import DbcError, load_codec
 from selector.config_checks import ConfigError, finite_number
 
-from bench.bus.selection import add_bus_arguments, config_from_args, open_bus
+from bench.bus.selection import add_bus_arguments, config_from_args, open_bus, refuse_in_process_bus
 from bench.bus.child import parent_alive
 from bench.arguments import OneLineErrorParser
 from .logic import ActuatorEcu, EcuConfig
@@ -138,6 +138,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench emulator") 
         codec = load_codec(args.dbc, receives=ActuatorEcu.RECEIVES, sends=ActuatorEcu.SENDS)
         ecu_config = EcuConfig.from_dbc(codec, **overrides)
         config = config_from_args(args)  # a bus configuration python-can refuses: one line (BusUnavailable)
+        refuse_in_process_bus(config, "the emulator answers a bench in another process")
     except (DbcError, ConfigError) as exc:
         return _bad_input(str(exc))
     except ValueError as exc:

@@ -29,7 +29,7 @@ from can_dbc.codec import Codec, FrameRejected
 from selector.config_checks import ConfigError, finite_number
 from selector.route_requests import RequestResult, RouteRequest, RouteState
 
-from bench.bus.selection import add_bus_arguments, config_from_args, open_bus
+from bench.bus.selection import add_bus_arguments, config_from_args, open_bus, refuse_in_process_bus
 from bench.arguments import OneLineErrorParser
 from .route_link import CommandCentreNode, RouteStatusFrame, goal_range_error
 
@@ -160,6 +160,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench command
         print(f"error: --goal: {why}", file=sys.stderr)
         return 2
     config = config_from_args(args)
+    refuse_in_process_bus(config, "the command centre talks to a bench in another process")
     print(f"bus      {config.describe()}")
     bus = open_bus(config, node="COMMAND_CENTRE")
     centre = CommandCentre(bus, codec)

@@ -23,7 +23,8 @@ import pytest
 
 from bench.bus.selection import (DEFAULT_SOCKETCAN_CHANNEL, BusUnavailable, PORT_BASE, PORT_SPAN, RUN_ID_ENV, BusConfig,
                                  add_bus_arguments, config_from_args, host_local_channel, multicast_scope,
-                                 new_run_id, open_bus, probe_bus, resolve_bus_config, socketcan_available)
+                                 new_run_id, open_bus, probe_bus, refuse_in_process_bus, resolve_bus_config,
+                                 socketcan_available)
 from bench.bus.host_local import HostLocalUdpMulticastBus
 
 REPO = Path(__file__).resolve().parents[2]
@@ -280,6 +281,45 @@ def test_a_bad_bus_configuration_is_one_line_and_exit_2_on_every_entry_point(tmp
     assert "Traceback" not in run.stderr and "not properly shut down" not in run.stderr
     errors = [line for line in run.stderr.splitlines() if "CAN bus:" in line]
     assert len(errors) == 1 and says in errors[0], run.stderr
+    assert not out.exists() or not any(out.rglob("*"))
+
+
+def test_the_virtual_bus_is_refused_where_another_process_must_hear_it_and_kept_in_process():
+    with pytest.raises(BusUnavailable, match=r"^CAN bus: python-can's virtual bus exists only inside one process, "
+                                             r"and the capture needs it; use udp_multicast"):
+        refuse_in_process_bus(resolve_bus_config("virtual", "x"), "the capture needs it")
+    refuse_in_process_bus(udp_config(), "the capture needs it")  # a bus other processes hear: nothing raised
+    config = resolve_bus_config("virtual", f"bench-test-{new_run_id()}")  # in one process it carries frames
+    with open_bus(config, node="a") as a, open_bus(config, node="b") as b:
+        a.send(_msg(0x123, b"\x01"))
+        assert _key(b.recv(timeout=2)) == _key(_msg(0x123, b"\x01"))
+
+
+@pytest.mark.parametrize("argv, env", [
+    (["run", "--pilot", "expert"], {}),
+    (["run", "--pilot", "expert", "--ecu", "external"], {"CAN_INTERFACE": "virtual", "CAN_CHANNEL": "x"}),
+    (["ecu-check"], {}),
+    (["ecu-check", "--spawn-emulator"], {}),
+    (["emulator"], {}),
+    (["replay", "bus", "--no-progress", "LOG"], {}),
+    (["command-centre", "--goal", "1,1"], {}),
+    (["-m", "bench.bus.capture", "--out", "OUT"], {}),
+])
+def test_the_virtual_bus_is_one_line_and_exit_2_where_the_bench_needs_other_processes(tmp_path, argv, env):
+    """python-can's virtual bus lives in one process: a run on it failed with 'actuator ECU lost',
+    ecu-check with '0/12 requirements passed', as if the ECU were at fault."""
+    log = tmp_path / "one.log"
+    log.write_text("(1.0) vcan0 123#00\n")
+    out = tmp_path / "out"
+    argv = [str(log) if a == "LOG" else str(out) if a == "OUT" else a for a in argv]
+    argv = (argv[1:] if argv[0] == "-m" else ["bench", *argv]) + (["--out", str(out)] if argv[0] == "run" else [])
+    argv += [] if env else ["-i", "virtual", "-c", "x"]
+    run = subprocess.run([sys.executable, "-m", *argv], cwd=REPO, capture_output=True, text=True, timeout=120,
+                         env={k: v for k, v in os.environ.items() if k not in CAN_ENV} | env)
+    assert run.returncode == 2, run.stderr
+    errors = [line for line in run.stderr.splitlines() if "CAN bus:" in line]
+    assert len(errors) == 1 and "virtual bus exists only inside one process" in errors[0], run.stderr
+    assert "Traceback" not in run.stderr and "sent" not in run.stdout
     assert not out.exists() or not any(out.rglob("*"))
 
 

@@ -22,7 +22,7 @@ from selector.config_checks import ConfigError, finite_number
 from bench.arguments import OneLineErrorParser, count
 from bench.bus.child import ChildError, ChildProcess
 from bench.bus.selection import (BusConfig, add_bus_arguments, config_from_args, host_local_channel, new_run_id,
-                                 open_bus)
+                                 open_bus, refuse_in_process_bus)
 
 from ..defects import DEFECTS
 from ..emulator import READY_PREFIX, add_limit_arguments, limit_cli_args, limits_from_args
@@ -95,6 +95,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench ecu-che
         with ExitStack() as stack:
             if args.spawn_emulator:
                 config = _spawn_bus(args)
+                refuse_in_process_bus(config, "ecu-check tests an ECU in another process")
                 extra = ["--clock", args.clock, *(["--watchdog-cycles", str(args.watchdog_cycles)]
                                                   if args.watchdog_cycles is not None else []),
                          *limit_cli_args(ecu_config.limits),
@@ -106,6 +107,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench ecu-che
                             + (f", DEFECT {args.emulator_defect}" if args.emulator_defect else "") + ")")
             else:
                 config = config_from_args(args)
+                refuse_in_process_bus(config, "ecu-check tests an ECU in another process")
                 ecu_text = f"the ECU on the bus ({args.clock})"
             bus = open_bus(config, node="ECU_CHECK")
             stack.callback(bus.shutdown)

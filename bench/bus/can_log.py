@@ -3,7 +3,8 @@
 One module for what every reader of a captured log needs (replay onto a bus, the ECU regression
 check, the re-drive, the conformance suite's evidence): `read_log` (a candump `.log` checked line
 by line, other formats through python-can's `LogReader`), `load_log` (with each frame's line
-number), and `frame_text` (candump's `ID#DATA`).
+number), `frame_text` (candump's `ID#DATA`) and `CandumpWriter` (python-can's `.log` writer,
+with a remote frame's DLC).
 """
 
 from __future__ import annotations
@@ -141,6 +142,30 @@ def frame_text(msg: can.Message) -> str:
     if msg.is_remote_frame:
         return f"{ident}#R{msg.dlc if msg.dlc else ''}"
     return f"{ident}#{bytes(msg.data).hex().upper()}"
+
+
+class CandumpWriter(can.CanutilsLogWriter):
+    """python-can's candump `.log` writer, with a remote frame's DLC: it writes `123#R` for a
+    remote frame of DLC 5, where candump (and `frame_text`) write `123#R5`, so a replayed or
+    re-read log lost the DLC. Still one `write()` per frame (the capture relies on it)."""
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not msg.is_remote_frame or not msg.dlc or msg.is_error_frame:
+            super().on_message_received(msg)
+            return
+        file, lines = self.file, []
+        self.file = _Lines(lines)  # python-can's own formatting (timestamp order, channel, direction)
+        try:
+            super().on_message_received(msg)
+        finally:
+            self.file = file
+        head, _, tail = "".join(lines).rpartition("#R")  # the frame's "#R": the last one on the line
+        file.write(f"{head}#R{msg.dlc}{tail}")
+
+
+class _Lines:
+    def __init__(self, into: list[str]) -> None:
+        self.write = into.append
 
 
 def same_frame(a: can.Message, b: can.Message) -> bool:

@@ -3,7 +3,8 @@
     python -m bench.bus.capture --out DIR [--asc] [--blf] [-i INTERFACE -c CHANNEL --bus-kwargs port=N]
 
 It never sends. It writes what crossed the bus, as the bus delivered it:
-  - `DIR/can.log` always: candump's log format, python-can's `CanutilsLogWriter`, one line per frame,
+  - `DIR/can.log` always: candump's log format, python-can's `CanutilsLogWriter` (`can_log.CandumpWriter`:
+    with a remote frame's DLC, `123#R5`), one line per frame,
         (1700000000.123456) vcan0 100#0102030405060708 R
     (seconds since the epoch: the receive time, or with `--clock lockstep` the bus's own time,
     `bench.bus.bus_time`; the channel, `ID#DATA` with a 3-digit standard or an
@@ -51,6 +52,7 @@ from bench.arguments import OneLineErrorParser
 from can_dbc.codec import Codec
 
 from .bus_time import LockstepStamps
+from .can_log import CandumpWriter
 
 LOCKSTEP_CYCLE_S = Codec().cycle_time_s("VehicleState")  # a lockstep log's stamps advance by this per plant cycle
 from .selection import BusConfig, BusUnavailable, add_bus_arguments, config_from_args, open_bus, refuse_in_process_bus
@@ -152,7 +154,7 @@ def run_capture(config: BusConfig, out_dir: Path, formats: Iterable[str] = ("log
     try:
         # python-can's writer formats each frame and hands it over in one write(): WholeLineFile
         # puts it in the kernel's hands at once and never leaves a torn last line (disk full)
-        log_writer = can.CanutilsLogWriter(WholeLineFile(paths["log"]), channel=channel)
+        log_writer = CandumpWriter(WholeLineFile(paths["log"]), channel=channel)
     except BaseException:
         bus.shutdown()
         raise

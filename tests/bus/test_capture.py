@@ -24,13 +24,13 @@ import pytest
 from bench.bus.selection import (DEFAULT_SOCKETCAN_CHANNEL, RUN_ID_ENV, BusConfig, host_local_channel, new_run_id,
                                  open_bus, resolve_bus_config, socketcan_available)
 from bench.bus.capture import CaptureError, start_capture
-from bench.bus.can_log import LogFormatError, read_candump, read_log
+from bench.bus.can_log import CandumpWriter, LogFormatError, frame_text, read_candump, read_log
 from bench.bus.replay import replay, select_frames
 
 REPO = Path(__file__).resolve().parents[2]
 DBC = REPO / "can_dbc" / "selector_bench.dbc"
 CAN_ENV = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG", RUN_ID_ENV)
-LOG_LINE = re.compile(r"^\(\d+\.\d{6}\) vcan0 (?:[0-9A-F]{3}|[0-9A-F]{8})#(?:R|(?:[0-9A-F]{2}){0,8}) R$")
+LOG_LINE = re.compile(r"^\(\d+\.\d{6}\) vcan0 (?:[0-9A-F]{3}|[0-9A-F]{8})#(?:R[1-8]?|(?:[0-9A-F]{2}){0,8}) R$")
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -74,7 +74,7 @@ def frames(n: int) -> list[can.Message]:
         elif kind == 2:
             out.append(can.Message(arbitration_id=0x6FF, data=b"", is_extended_id=False))
         elif kind == 3:
-            # dlc 0: candump's .log writes a remote frame as "ID#R", python-can's writer without its DLC
+            # dlc 0: "ID#R" (with a DLC "ID#R5": test_the_capture_writes_a_remote_frame_with_its_dlc)
             out.append(can.Message(arbitration_id=0x6FE, is_remote_frame=True, dlc=0, is_extended_id=False))
         else:
             out.append(can.Message(arbitration_id=0x600 + i % 0x100, data=bytes(range(i % 200, i % 200 + 8)),
@@ -457,6 +457,42 @@ def test_read_candump_accepts_what_candump_writes_and_names_bad_lines(tmp_path):
     (tmp_path / "run" / "can.log").write_text("(0.5) vcan0 7FF#\n")
     with pytest.raises(LogFormatError, match=rf"^{tmp_path / 'run'}: a folder, not a CAN log \(its log: .*can.log\)$"):
         read_log(tmp_path / "run")  # it said "no such file"
+
+
+def test_the_capture_writes_a_remote_frame_with_its_dlc(tmp_path):
+    """Replaying `123#R5` came out of the capture as `123#R` (python-can's writer drops the DLC)."""
+    log = tmp_path / "r5.log"
+    log.write_text("(1.000000) vcan0 123#R5\n(1.001000) vcan0 12345678#R8\n(1.002000) vcan0 124#R\n")
+    sent = read_log(log)
+    config = udp_config()
+    proc = start_capture(config, tmp_path / "capture", ("log",))
+    try:
+        with open_bus(config, node="replay") as bus:
+            replay(sent, bus, ignore_timestamps=True, progress=False)
+        wait_lines(proc.log_path, len(sent))
+        result = proc.stop()
+    finally:
+        proc.kill()
+    frames_logged = [line.split()[2] for line in log_lines(result.paths["log"])]
+    assert frames_logged == ["123#R5", "12345678#R8", "124#R"] == [frame_text(m) for m in sent]
+    assert [key(m) for m in read_log(result.paths["log"])] == [key(m) for m in sent]
+
+
+def test_candump_writer_is_python_cans_but_for_a_remote_frames_dlc():
+    import io
+
+    msgs = [can.Message(timestamp=2.0, arbitration_id=0x123, is_remote_frame=True, dlc=5, is_extended_id=False),
+            can.Message(timestamp=1.0, arbitration_id=0x124, is_remote_frame=True, dlc=0, is_extended_id=False,
+                        is_rx=False),  # earlier than the last: python-can keeps the last stamp, as before
+            can.Message(timestamp=3.0, arbitration_id=0x125, data=b"\x01\x02", is_extended_id=False)]
+    ours_, stock = io.StringIO(), io.StringIO()
+    writer, theirs = CandumpWriter(ours_, channel="vcan0"), can.CanutilsLogWriter(stock, channel="vcan0")
+    for m in msgs:
+        writer.on_message_received(m)
+        theirs.on_message_received(m)
+    assert ours_.getvalue().splitlines() == ["(2.000000) vcan0 123#R5 R", "(2.000000) vcan0 124#R T",
+                                             "(3.000000) vcan0 125#0102 R"]
+    assert stock.getvalue().splitlines() == [line.replace("#R5", "#R") for line in ours_.getvalue().splitlines()]
 
 
 def test_select_frames_by_id():

@@ -24,6 +24,7 @@ the DBC's cycle time). `LockstepStamps` stamps each frame with that time:
   the frame before it;
 
 Pure: frames in, timestamps out; the capture process uses it with `--clock lockstep`.
+`bus_time_share` tells a log stamped so from one stamped in receive time (a real-time run's).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import can
 from can_dbc import messages as dbc
 from can_dbc.codec import Codec, FrameRejected
 
+BUS_TIME_TOLERANCE_S = 5e-6  # a .log keeps microseconds; an .asc's or a .blf's own rounding is finer
 STEP_S = 10e-6  # between the identifiers' ranks within a cycle
 REPEAT_S = 1e-6  # a second frame of one identifier within a cycle
 HALF_RANGE = dbc.CYCLE_MODULUS // 2
@@ -104,3 +106,17 @@ class LockstepStamps:
         if self.anchor is None:
             return None
         return stamp - self.anchor - self.cycle_s
+
+
+def bus_time_share(messages: list[can.Message], codec: Codec) -> float:
+    """The share of a log's frames (in log order) whose timestamps are bus time: `LockstepStamps`'
+    stamps of the same frames, up to one constant shift (the log's first stamp is not the anchor,
+    an .asc counts from its start), within BUS_TIME_TOLERANCE_S. A lockstep log: all or nearly all
+    (a frame altered by hand moves a few); a real-time log (receive times, jitter of tens of us
+    and more): next to none. 0.0 for no frames."""
+    stamps = LockstepStamps(codec)
+    offsets = sorted(float(m.timestamp) - stamps.stamp(m) for m in messages)
+    if not offsets:
+        return 0.0
+    shift = offsets[len(offsets) // 2]
+    return sum(abs(o - shift) <= BUS_TIME_TOLERANCE_S for o in offsets) / len(offsets)

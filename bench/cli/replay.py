@@ -50,8 +50,8 @@ def build_parser(prog: str = "python -m bench replay") -> argparse.ArgumentParse
     sub = p.add_subparsers(dest="mode", required=True, metavar="MODE")
     c = sub.add_parser("check", help="(b) ECU regression check of a log against a fresh ECU",
                        description="(b) Feed LOG's bus traffic to a fresh lockstep ECU and compare its ActuatorCommand "
-                                   "and EcuStatus frames with the logged ones, frame by frame. Exit 0 identical, "
-                                   "1 different, 2 bad input.")
+                                   "and EcuStatus frames with the logged ones, frame by frame (a lockstep log: a "
+                                   "real-time one is refused). Exit 0 identical, 1 different, 2 bad input.")
     c.add_argument("log", type=Path, help="candump .log (or .asc, .blf)")
     c.add_argument("--watchdog-cycles", type=int, default=None,
                    help="as the emulator's option, if the run used one (default: the DBC's)")

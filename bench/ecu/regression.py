@@ -8,11 +8,17 @@ process does (`bench.ecu.emulator.serve`). What it sends is compared with the lo
 ActuatorCommand and EcuStatus frames, frame by frame in order (identifier and data bytes;
 timestamps ignored). Lockstep is deterministic, so a fresh log gives zero differences; a frame
 altered in the log shows as differences starting at the first affected ECU frame.
+
+Only a lockstep log can be compared: in real time the ECU ticked on its own clock, not once per
+VehicleState, and the log's frames are stamped in receive time. Such a log is refused
+(`ReplayError`, one line): the run's config.json beside the log says its clock, else the log's
+timestamps do (bus time or not: `bench.bus.bus_time.bus_time_share`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -21,6 +27,7 @@ import can
 
 from can_dbc.codec import Codec, FrameRejected
 
+from bench.bus.bus_time import bus_time_share
 from bench.bus.can_log import ReplayError, frame_text, load_log, same_frame
 
 from .logic import ActuatorEcu, EcuConfig
@@ -28,6 +35,9 @@ from .logic import ActuatorEcu, EcuConfig
 ECU_NODE = "ACTUATOR_ECU"  # the DBC node whose frames are compared (the emulator or a real ECU)
 SHOW = 10  # differences listed in the human-readable report
 RESYNC = 4  # frames skipped at most on one side to re-pair the streams after a missing frame
+# A lockstep log has all its frames in bus time but the few altered by hand; in real time the
+# ECU's frames follow its own timer (never bus time) and the bench's its wall-clock cycles.
+LOCKSTEP_SHARE = 0.9
 
 
 
@@ -65,6 +75,22 @@ def _ecu_frame_ids(codec: Codec) -> dict[int, str]:
     if not out:
         raise ReplayError(f"{codec.path}: no message of the DBC is sent by {ECU_NODE}")
     return out
+
+
+def not_lockstep(path: Path, messages: Sequence[can.Message], codec: Codec) -> str | None:
+    """Why the log at `path` was not captured in lockstep (None: it was): its run's config.json
+    (beside it) says `clock`, else its timestamps say whether they are bus time."""
+    config = path.parent / "config.json"
+    try:
+        clock = json.loads(config.read_text(encoding="utf-8"))["run"]["clock"]
+    except (OSError, ValueError, KeyError, TypeError):  # no run folder, or not a run's config: the log decides
+        clock = None
+    if clock in ("lockstep", "realtime"):
+        return None if clock == "lockstep" else f"its run's {config} says clock realtime"
+    share = bus_time_share(list(messages), codec)
+    if share >= LOCKSTEP_SHARE:
+        return None
+    return f"its timestamps are receive times: only {share:.0%} of its frames are stamped in bus time"
 
 
 # ----------------------------------------------------------------------------- (b) ECU regression check
@@ -236,6 +262,10 @@ def check_ecu(log_path: str | Path, codec: Codec | None = None, ecu_config: EcuC
         raise ReplayError(f"{path}: no VehicleState frame in the log: nothing for an ECU to answer")
     if not expected:
         raise ReplayError(f"{path}: no frame of {ECU_NODE} ({', '.join(ecu_ids.values())}) in the log")
+    if (why := not_lockstep(path, messages, codec)) is not None:
+        raise ReplayError(f"{path}: cannot compare: a real-time log ({why}); its ECU ticked on its own clock, "
+                          f"not once per VehicleState, so a lockstep ECU cannot repeat it frame by frame: check "
+                          f"a lockstep run's log (`bench run`, --clock lockstep, the default)")
 
     def by_name(frames: Sequence[tuple[int, can.Message]]) -> dict[str, int]:
         counts: dict[str, int] = {}

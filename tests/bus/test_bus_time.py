@@ -12,7 +12,7 @@ from pathlib import Path
 import can
 import pytest
 
-from bench.bus.bus_time import REPEAT_S, STEP_S, LockstepStamps
+from bench.bus.bus_time import REPEAT_S, STEP_S, LockstepStamps, bus_time_share
 from bench.bus.can_log import read_log
 from bench.bus.replay import replay
 from can_dbc import messages as dbc
@@ -65,6 +65,17 @@ def test_each_message_keeps_its_dbc_cycle_time_whatever_the_wall_clock():
     # 600 cycles of 10 ms: 6 s of bus time, whatever the 1.4 s of wall time they took
     vs = times[CODEC.frame_id("VehicleState")]
     assert vs[-1] - vs[0] == pytest.approx(5.99)
+
+
+def test_bus_time_share_tells_a_lockstep_log_from_one_in_receive_time():
+    received = list(lockstep_cycles(300))  # wall-clock receive times, 2.3 ms a cycle
+    assert bus_time_share(received, CODEC) < 0.05
+    stamps = LockstepStamps(CODEC)
+    logged = [at(m, round(stamps.stamp(m) + 12.5, 6)) for m in lockstep_cycles(300)]  # shifted, as a .log
+    assert bus_time_share(logged, CODEC) == 1.0
+    logged[100].timestamp += 1e-3  # one frame off bus time (moved by hand): the rest still is
+    assert bus_time_share(logged, CODEC) == pytest.approx(1 - 1 / len(logged))
+    assert bus_time_share([], CODEC) == 0.0
 
 
 def test_the_anchor_is_the_first_frame_and_the_first_cycle_one_cycle_later():

@@ -169,6 +169,41 @@ def test_check_feeds_stray_frames_like_the_bus(run_dir, tmp_path):
     assert logged["RejectReason"] == RejectReason.UNKNOWN_ID
 
 
+def test_check_refuses_a_real_time_log_with_one_line(run_dir, tmp_path, capsys):
+    """A fresh real-time log was "DIFFERENT: 1648 frames differ", exit 1, with no word of why: its
+    ECU ticked on its own clock and its frames carry receive times. Its run's config.json says so;
+    a log without one says so by its timestamps (here the lockstep log's, given receive-time jitter)."""
+    import random
+
+    rng = random.Random(7)
+    lines = log_lines(run_dir / "can.log")
+    received = []
+    for line in lines:
+        ts, rest = line.split(" ", 1)
+        t = float(ts.strip("()")) + rng.uniform(20e-6, 400e-6)  # delivery latency: tens to hundreds of us
+        received.append(f"({t:.6f}) {rest}")
+    copy = write_log(tmp_path / "rt.log", received)
+    with pytest.raises(ReplayError, match=r"rt.log: cannot compare: a real-time log \(its timestamps are receive "
+                                          r"times: only \d+% of its frames are stamped in bus time\)"):
+        check_ecu(copy)
+
+    folder = tmp_path / "rt"  # the lockstep frames as they are, in a run folder whose config says realtime
+    folder.mkdir()
+    config = json.loads((run_dir / "config.json").read_text())
+    config["run"]["clock"] = "realtime"
+    (folder / "config.json").write_text(json.dumps(config))
+    shutil.copy(run_dir / "can.log", folder / "can.log")
+    assert main(["check", str(folder / "can.log")]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1
+    assert err.startswith(f"replay: {folder / 'can.log'}: cannot compare: a real-time log (its run's "
+                          f"{folder / 'config.json'} says clock realtime)")
+
+    config["run"]["clock"] = "lockstep"  # the same files but for the clock: compared, identical
+    (folder / "config.json").write_text(json.dumps(config))
+    assert check_ecu(folder / "can.log").identical
+
+
 def test_check_rejects_bad_input(tmp_path):
     with pytest.raises(ReplayError, match="no such file"):
         check_ecu(tmp_path / "nothing.log")

@@ -11,8 +11,11 @@ whatever the machine's load. Two implementations with the same frames:
 - `CanEcu`: frames on a real python-can bus to whatever ECU listens there (the emulator process,
   or a real ECU).
 Both raise `EcuLost` when no ActuatorCommand comes back, or no EcuStatus for three of its cycles;
-the bench then stops the car. Both give the ECU's reject counts by reason (`ecu_rejects`, into
-the run's summary.json): in process the ECU's own, on a bus as its EcuStatus reported them last.
+the bench then stops the car. Both give the ECU's reject counts of this run by reason
+(`ecu_rejects`, into the run's summary.json): in process the ECU's own (it starts with the run);
+on a bus the increase of what its EcuStatus reports since this run's first report of each reason
+(an external ECU counts since it started, earlier sessions on the bus included; the rejects of a
+reason before its first report, at most one round of EcuStatus, count as before the run).
 
 The bench checks what it takes from the ECU as the ECU checks what it takes (`EcuFrameChecks`):
 an ActuatorCommand or EcuStatus is used only if it decodes through the DBC with a good CRC and its
@@ -224,8 +227,10 @@ class CanEcu:
         self.checks = EcuFrameChecks(codec)
         self.status: dbc.EcuStatus | None = None  # the last EcuStatus that passed the checks
         # The ECU's reject counts as its EcuStatus reported them (one reason per frame, round-robin),
-        # from checked frames only: another node's frame under 0x130 must not rewrite them.
+        # from checked frames only: another node's frame under 0x130 must not rewrite them; and the
+        # first report of each reason in this run, the baseline the run's own rejects count from.
         self.reject_counts: dict[RejectReason, int] = {}
+        self.reject_baseline: dict[RejectReason, int] = {}
         self._arm = False
         # EcuStatus must keep coming too: allow three of its cycles (in plant cycles) without one.
         self.status_timeout_cycles = 3 * round(codec.cycle_time_s(dbc.EcuStatus.NAME)
@@ -267,6 +272,7 @@ class CanEcu:
             self.status = frame
             self._status_cycle = cycle
             self.reject_counts[frame.reject_reason] = frame.reject_count
+            self.reject_baseline.setdefault(frame.reject_reason, frame.reject_count)
             return None
         return None if frame is None else _reply(frame, None if any_echo else cycle)
 
@@ -278,9 +284,11 @@ class CanEcu:
         return True
 
     def ecu_rejects(self) -> dict[str, int]:
-        """The counts the ECU reported, by reason (a reason not reported yet is missing; each is
-        refreshed once per round of EcuStatus, so the last round's rejects may not be in yet)."""
-        return {r.name: self.reject_counts[r] for r in RejectReason if r in self.reject_counts}
+        """This run's rejects by reason: what the ECU reported last minus its first report in this
+        run (modulo 2^32: the DBC's counts wrap). A reason not reported yet is missing; each is
+        refreshed once per round of EcuStatus, so the last round's rejects may not be in yet."""
+        return {r.name: (self.reject_counts[r] - self.reject_baseline[r]) % 2 ** 32
+                for r in RejectReason if r in self.reject_counts}
 
     def bench_rejects(self) -> dict[str, int]:
         """The ECU's frames (ActuatorCommand, EcuStatus) this bench rejected, by reason."""

@@ -505,8 +505,9 @@ def test_ecu_status_reports_id_conflicts():
 
 
 def test_the_bench_takes_the_reject_counts_from_ecu_status_in_sequence_only():
-    """CanEcu.ecu_rejects (into summary.json): the counts as the ECU's EcuStatus last reported them;
-    another node's EcuStatus (E2E-correct, out of sequence) does not rewrite them."""
+    """CanEcu.ecu_rejects (into summary.json): the increase of the counts the ECU's EcuStatus
+    reported since their first report in this run; another node's EcuStatus (E2E-correct, out of
+    sequence) does not rewrite them."""
     from bench.nodes.ecu_link import CanEcu
 
     link = CanEcu(None, CODEC)
@@ -517,9 +518,9 @@ def test_the_bench_takes_the_reject_counts_from_ecu_status_in_sequence_only():
 
     for i, reason in enumerate(RejectReason):
         assert link.take_status(status(reason, 10 + i, i), 0)
-    assert link.ecu_rejects() == {r.name: 10 + i for i, r in enumerate(RejectReason)}
+    assert link.ecu_rejects() == {r.name: 0 for r in RejectReason}  # the first reports: the baseline
     link.take_status(status(RejectReason.ID_CONFLICT, 999, 3), 1)  # another sender, counter out of sequence
-    assert link.ecu_rejects()["ID_CONFLICT"] == 17
+    assert link.ecu_rejects()["ID_CONFLICT"] == 0
     link.take_status(status(RejectReason.ID_CONFLICT, 18, 8), 2)  # the ECU's next: a jump after the intruder's
-    link.take_status(status(RejectReason.UNKNOWN_ID, 11, 9), 3)  # and in sequence again
-    assert link.ecu_rejects()["ID_CONFLICT"] == 17 and link.ecu_rejects()["UNKNOWN_ID"] == 11
+    link.take_status(status(RejectReason.UNKNOWN_ID, 13, 9), 3)  # and in sequence again
+    assert link.ecu_rejects()["ID_CONFLICT"] == 0 and link.ecu_rejects()["UNKNOWN_ID"] == 3

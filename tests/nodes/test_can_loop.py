@@ -204,8 +204,15 @@ def test_a_run_reports_id_conflicts_in_its_summary(tmp_path):
     intruder = open_bus(bus_config, node="INTRUDER")
     sent = []
 
-    def intrude():  # once the ECU answers, 5 frames under its EcuStatus identifier (bad CRC: the bench drops them)
-        while (msg := intruder.recv(timeout=30)) is not None and msg.arbitration_id != 0x120:
+    def reported_id_conflict(msg: can.Message) -> bool:
+        return (msg.arbitration_id == 0x130
+                and CODEC.decode(msg, check_crc=False).signals["RejectReason"] == RejectReason.ID_CONFLICT)
+
+    # Once the ECU has reported its ID_CONFLICT count once (the run's baseline: ecu_rejects counts
+    # from each reason's first report), 5 frames under its EcuStatus identifier (bad CRC: the
+    # bench drops them)
+    def intrude():
+        while (msg := intruder.recv(timeout=30)) is not None and not reported_id_conflict(msg):
             pass
         for i in range(5):
             intruder.send(can.Message(arbitration_id=0x130, is_extended_id=False, data=bytes([i] * 8)))

@@ -198,3 +198,37 @@ def test_frames_not_under_the_ecus_identifiers_are_not_counted(garbage):
     bus.inject(garbage)
     link.actuate(cycle, _still(cycle), GO)
     assert not any(link.bench_rejects().values())
+
+
+def test_ecu_rejects_are_this_runs_not_the_ecus_whole_life():
+    """An external ECU counts rejects since it started: after two ecu-check sessions its EcuStatus
+    reported their rejects (ID_CONFLICT among them) and the next run printed them as its own
+    ("a second sender on the bus"). The run's counts start from its first report of each reason."""
+    ecu = ActuatorEcu(CODEC, EcuConfig.from_dbc(CODEC))
+    for _ in range(7):  # earlier sessions: frames of other nodes under the ECU's identifier, stray ids
+        ecu.receive(can.Message(arbitration_id=0x130, is_extended_id=False, data=bytes(8)))
+        ecu.receive(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)))
+    assert ecu.rejects[RejectReason.ID_CONFLICT] == 7
+    bus = LoopbackBus(ecu)
+    link = CanEcu(bus, CODEC, timeout_s=1.0)
+    rounds = 2 * len(RejectReason) * 10  # two rounds of EcuStatus (one reason each, every 10 cycles)
+    for cycle in range(rounds):
+        link.actuate(cycle, _still(cycle), GO if cycle % 2 == 0 else None)
+    assert set(link.ecu_rejects()) == {r.name for r in RejectReason}  # every reason reported
+    assert link.ecu_rejects() == {r.name: 0 for r in RejectReason}  # nothing of this run's
+    for _ in range(3):  # now, in the run: three stray frames
+        ecu.receive(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)))
+    for cycle in range(rounds, 2 * rounds):
+        link.actuate(cycle, _still(cycle), GO if cycle % 2 == 0 else None)
+    assert link.ecu_rejects() == {r.name: 3 if r is RejectReason.UNKNOWN_ID else 0 for r in RejectReason}
+    assert link.reject_counts[RejectReason.ID_CONFLICT] == 7  # what the ECU reports, kept as it is
+
+
+def test_ecu_rejects_count_on_past_the_wrap_of_the_ecus_32_bit_counts():
+    link = CanEcu(None, CODEC)
+    for counter, count in enumerate((2 ** 32 - 2, 3)):  # the DBC's RejectCount wraps at 2^32
+        assert link.take_status(dbc.EcuStatus(ecu_state=EcuState.ACTIVE, fault_flags=FaultFlag(0),
+                                              reject_reason=RejectReason.CRC_ERROR,
+                                              reject_count=count).encode(CODEC, counter), counter)
+    assert link.ecu_rejects() == {"CRC_ERROR": 5}
+

@@ -12,8 +12,9 @@ whatever channel the log names. `--id`/`--exclude-id` choose frames by (hex) arb
 only the pilot's and the plant's frames when a real ECU is to answer with its own. Error frames
 are skipped (no interface sends them).
 
-A `.log` is checked line by line before anything is sent; a malformed line, or a last line
-without its newline (torn by a full disk or a killed writer), stops the replay with `LOG:LINE: ...`.
+A `.log` is checked line by line before anything is sent; a malformed line, a frame no bus
+carries (an ID beyond its bits), or a last line without its newline (torn by a full disk or a
+killed writer), stops the replay with `LOG:LINE: ...`.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from selector.config_checks import ConfigError, finite_number
 
 from bench.arguments import OneLineErrorParser
 
-from .selection import BusConfig, add_bus_arguments, config_from_args, open_bus
+from .selection import BusConfig, add_bus_arguments, config_from_args, open_bus, refuse_in_process_bus
 
 
 from .can_log import LogFormatError, read_log
@@ -139,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     frames = select_frames(messages, args.ids, args.exclude_ids)
     config: BusConfig = config_from_args(args)
+    refuse_in_process_bus(config, "replay bus plays the log to other processes")
     recorded = frames[-1].timestamp - frames[0].timestamp if frames else 0.0
     timing = (f"back to back, {args.gap * 1e3:g} ms apart" if args.ignore_timestamps
               else f"recorded timing, {recorded:.3f} s at speed {args.speed:g}x")

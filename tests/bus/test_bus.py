@@ -23,7 +23,8 @@ import pytest
 
 from bench.bus.selection import (DEFAULT_SOCKETCAN_CHANNEL, BusUnavailable, PORT_BASE, PORT_SPAN, RUN_ID_ENV, BusConfig,
                                  add_bus_arguments, config_from_args, host_local_channel, multicast_scope,
-                                 new_run_id, open_bus, probe_bus, resolve_bus_config, socketcan_available)
+                                 new_run_id, open_bus, probe_bus, refuse_in_process_bus, resolve_bus_config,
+                                 socketcan_available)
 from bench.bus.host_local import HostLocalUdpMulticastBus
 
 REPO = Path(__file__).resolve().parents[2]
@@ -223,6 +224,103 @@ def test_probe_bus_turns_a_bus_that_does_not_open_into_one_line():
     with pytest.raises(BusUnavailable, match=r"^could not open socketcan vcan-no-such for BENCH: "):
         probe_bus(BusConfig("socketcan", "vcan-no-such"))
     probe_bus(udp_config())  # one that opens: opened and closed, nothing raised
+
+
+@pytest.mark.parametrize("args, env, says", [
+    ({"port": "abc"}, {}, "Port config must be a number"),
+    ({"port": "99999999"}, {}, "Port config must be inside 0-65535"),
+    ({"interface": "udp_multicast", "channel": "notanaddress"}, {}, "channel 'notanaddress' is not an IP multicast"),
+    ({"interface": "udp_multicast", "channel": "10.0.0.1"}, {}, "channel '10.0.0.1' is not an IP multicast"),
+    ({}, {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "zzz"}, "channel 'zzz' is not an IP multicast"),
+    ({}, {"CAN_CONFIG": "{bad"}, "CAN_CONFIG is not JSON"),
+    ({"bitrate": -5}, {}, "bitrate -5 is not a positive whole number"),
+    ({"bitrate": 0}, {}, "bitrate 0 is not a positive whole number"),
+    ({"interface": "virtual", "channel": "x", "data_bitrate": -1}, {}, "data_bitrate -1 is not a positive"),
+    ({}, {"CAN_INTERFACE": "virtual", "CAN_BITRATE": "-250000"}, "bitrate -250000 is not a positive"),
+])
+def test_a_bus_configuration_python_can_refuses_is_one_line(monkeypatch, args, env, says):
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    with pytest.raises(BusUnavailable, match=r"^CAN bus: .*" + says) as caught:
+        resolve_bus_config(run_id="r-bad", **args)
+    assert "\n" not in str(caught.value)
+
+
+def test_a_positive_bitrate_is_kept():
+    assert resolve_bus_config("virtual", "x", bitrate=500000).kwargs["bitrate"] == 500000
+
+
+def test_the_host_local_bus_refuses_a_channel_that_is_no_address_and_leaves_no_bus_behind(caplog):
+    import gc
+
+    with pytest.raises(can.CanInitializationError, match="'zzz' is not an IP address"):
+        HostLocalUdpMulticastBus(channel="zzz", port=23001)
+    gc.collect()
+    assert "not properly shut down" not in caplog.text
+    with pytest.raises(can.CanInitializationError, match="could not open udp_multicast \\[zzz\\]"):
+        open_bus(BusConfig("udp_multicast", "zzz", {"port": 23001}))  # describe() of it does not raise
+
+
+@pytest.mark.parametrize("argv, env, says", [
+    (["bus", "--bus-kwargs", "port=abc"], {}, "Port config must be a number"),
+    (["bus", "-b", "-5"], {}, "bitrate -5"),
+    (["ecu-check", "--bus-kwargs", "port=99999999"], {}, "Port config must be inside"),
+    (["emulator"], {"CAN_CONFIG": "{bad"}, "CAN_CONFIG is not JSON"),
+    (["command-centre", "--goal", "1,1", "-i", "udp_multicast", "-c", "notanaddress"], {}, "'notanaddress'"),
+    (["replay", "bus", "--no-progress", "LOG"], {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "zzz"}, "'zzz'"),
+    (["run", "--pilot", "expert", "-i", "udp_multicast", "-c", "notanaddress"], {}, "'notanaddress'"),
+])
+def test_a_bad_bus_configuration_is_one_line_and_exit_2_on_every_entry_point(tmp_path, argv, env, says):
+    log = tmp_path / "one.log"
+    log.write_text("(1.0) vcan0 123#00\n")
+    out = tmp_path / "out"
+    argv = [str(log) if a == "LOG" else a for a in argv] + (["--out", str(out)] if argv[0] == "run" else [])
+    run = subprocess.run([sys.executable, "-m", "bench", *argv], cwd=REPO, capture_output=True, text=True,
+                         timeout=120, env={k: v for k, v in os.environ.items() if k not in CAN_ENV} | env)
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr and "not properly shut down" not in run.stderr
+    errors = [line for line in run.stderr.splitlines() if "CAN bus:" in line]
+    assert len(errors) == 1 and says in errors[0], run.stderr
+    assert not out.exists() or not any(out.rglob("*"))
+
+
+def test_the_virtual_bus_is_refused_where_another_process_must_hear_it_and_kept_in_process():
+    with pytest.raises(BusUnavailable, match=r"^CAN bus: python-can's virtual bus exists only inside one process, "
+                                             r"and the capture needs it; use udp_multicast"):
+        refuse_in_process_bus(resolve_bus_config("virtual", "x"), "the capture needs it")
+    refuse_in_process_bus(udp_config(), "the capture needs it")  # a bus other processes hear: nothing raised
+    config = resolve_bus_config("virtual", f"bench-test-{new_run_id()}")  # in one process it carries frames
+    with open_bus(config, node="a") as a, open_bus(config, node="b") as b:
+        a.send(_msg(0x123, b"\x01"))
+        assert _key(b.recv(timeout=2)) == _key(_msg(0x123, b"\x01"))
+
+
+@pytest.mark.parametrize("argv, env", [
+    (["run", "--pilot", "expert"], {}),
+    (["run", "--pilot", "expert", "--ecu", "external"], {"CAN_INTERFACE": "virtual", "CAN_CHANNEL": "x"}),
+    (["ecu-check"], {}),
+    (["ecu-check", "--spawn-emulator"], {}),
+    (["emulator"], {}),
+    (["replay", "bus", "--no-progress", "LOG"], {}),
+    (["command-centre", "--goal", "1,1"], {}),
+    (["-m", "bench.bus.capture", "--out", "OUT"], {}),
+])
+def test_the_virtual_bus_is_one_line_and_exit_2_where_the_bench_needs_other_processes(tmp_path, argv, env):
+    """python-can's virtual bus lives in one process: a run on it failed with 'actuator ECU lost',
+    ecu-check with '0/12 requirements passed', as if the ECU were at fault."""
+    log = tmp_path / "one.log"
+    log.write_text("(1.0) vcan0 123#00\n")
+    out = tmp_path / "out"
+    argv = [str(log) if a == "LOG" else str(out) if a == "OUT" else a for a in argv]
+    argv = (argv[1:] if argv[0] == "-m" else ["bench", *argv]) + (["--out", str(out)] if argv[0] == "run" else [])
+    argv += [] if env else ["-i", "virtual", "-c", "x"]
+    run = subprocess.run([sys.executable, "-m", *argv], cwd=REPO, capture_output=True, text=True, timeout=120,
+                         env={k: v for k, v in os.environ.items() if k not in CAN_ENV} | env)
+    assert run.returncode == 2, run.stderr
+    errors = [line for line in run.stderr.splitlines() if "CAN bus:" in line]
+    assert len(errors) == 1 and "virtual bus exists only inside one process" in errors[0], run.stderr
+    assert "Traceback" not in run.stderr and "sent" not in run.stdout
+    assert not out.exists() or not any(out.rglob("*"))
 
 
 @pytest.mark.parametrize("argv, env", [

@@ -290,11 +290,12 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                     log(f"routes   new destinations from a command centre: python -m bench command-centre "
                         f"{run_id}--goal X,Y")
                     bus = open_bus(bus_config, node="BENCH")
+                    own_ecu = config.ecu is EcuKind.EMULATOR  # started for this run: its rejects are all the run's
                     if config.clock is Clock.REALTIME:
                         actuation = realtime = RealTimeCanEcu(bus, codec, codec.cycle_time_s("VehicleState"),
-                                                              faults=faults)
+                                                              faults=faults, ecu_starts_with_run=own_ecu)
                     else:
-                        actuation = CanEcu(bus, codec, faults=faults)
+                        actuation = CanEcu(bus, codec, faults=faults, ecu_starts_with_run=own_ecu)
                     stack.callback(actuation.close)
                 folder.write_config(config, bus=bus_desc, plant=plant_cfg, drive=drive_cfg, faults=config.faults(),
                                     regime=regime.regime.to_dict(), **effective)

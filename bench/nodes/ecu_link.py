@@ -13,9 +13,10 @@ whatever the machine's load. Two implementations with the same frames:
 Both raise `EcuLost` when no ActuatorCommand comes back, or no EcuStatus for three of its cycles;
 the bench then stops the car. Both give the ECU's reject counts of this run by reason
 (`ecu_rejects`, into the run's summary.json): in process the ECU's own (it starts with the run);
-on a bus the increase of what its EcuStatus reports since this run's first report of each reason
-(an external ECU counts since it started, earlier sessions on the bus included; the rejects of a
-reason before its first report, at most one round of EcuStatus, count as before the run).
+on a bus what its EcuStatus reports: from 0 for the emulator the bench started for the run, else
+the increase since this run's first report of each reason (an external ECU counts since it
+started, earlier sessions on the bus included; its rejects of a reason before that first report,
+at most one round of EcuStatus, count as before the run).
 
 The bench checks what it takes from the ECU as the ECU checks what it takes (`EcuFrameChecks`):
 an ActuatorCommand or EcuStatus is used only if it decodes through the DBC with a good CRC and its
@@ -218,7 +219,8 @@ class CanEcu:
 
     HELLO_REPEAT_S = 0.05  # s between repeats of a cycle's VehicleState while it waits for an answer
 
-    def __init__(self, bus: can.BusABC, codec: Codec, timeout_s: float = 0.5, faults: FaultInjector | None = None):
+    def __init__(self, bus: can.BusABC, codec: Codec, timeout_s: float = 0.5, faults: FaultInjector | None = None,
+                 ecu_starts_with_run: bool = False):
         self.bus = bus
         self.codec = codec
         self.nodes = BenchNodes(codec)
@@ -230,7 +232,8 @@ class CanEcu:
         # from checked frames only: another node's frame under 0x130 must not rewrite them; and the
         # first report of each reason in this run, the baseline the run's own rejects count from.
         self.reject_counts: dict[RejectReason, int] = {}
-        self.reject_baseline: dict[RejectReason, int] = {}
+        # an ECU the bench started for this run (the emulator) counts from 0: its every reject is the run's
+        self.reject_baseline: dict[RejectReason, int] = {r: 0 for r in RejectReason} if ecu_starts_with_run else {}
         self._arm = False
         # EcuStatus must keep coming too: allow three of its cycles (in plant cycles) without one.
         self.status_timeout_cycles = 3 * round(codec.cycle_time_s(dbc.EcuStatus.NAME)
@@ -358,8 +361,8 @@ class RealTimeCanEcu(CanEcu):
 
     def __init__(self, bus: can.BusABC, codec: Codec, cycle_s: float, timeout_s: float = 0.1,
                  start_grace_s: float = 1.0, faults: FaultInjector | None = None,
-                 timing: CycleTiming | None = None):
-        super().__init__(bus, codec, timeout_s, faults)
+                 timing: CycleTiming | None = None, ecu_starts_with_run: bool = False):
+        super().__init__(bus, codec, timeout_s, faults, ecu_starts_with_run)
         self.cycle_s = cycle_s
         self.start_grace_s = start_grace_s
         self.missed = 0

@@ -232,3 +232,15 @@ def test_ecu_rejects_count_on_past_the_wrap_of_the_ecus_32_bit_counts():
                                               reject_count=count).encode(CODEC, counter), counter)
     assert link.ecu_rejects() == {"CRC_ERROR": 5}
 
+
+
+def test_the_ecu_the_bench_started_counts_every_reject_as_the_runs():
+    """The emulator started for the run counts from 0: a reject before its reason's first report
+    (within the first round of EcuStatus) is the run's too, not a baseline to subtract."""
+    ecu = ActuatorEcu(CODEC, EcuConfig.from_dbc(CODEC))
+    for _ in range(2):
+        ecu.receive(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)))
+    link = CanEcu(LoopbackBus(ecu), CODEC, timeout_s=1.0, ecu_starts_with_run=True)
+    for cycle in range(2 * len(RejectReason) * 10):
+        link.actuate(cycle, _still(cycle), GO if cycle % 2 == 0 else None)
+    assert link.ecu_rejects()["UNKNOWN_ID"] == 2

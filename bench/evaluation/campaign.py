@@ -529,6 +529,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
     from bench.evaluation.store import hold_folder
 
     try:
+        if args.ecu != EcuKind.INPROCESS.value:  # the bus every run opens: one line here, not an error per run
+            from bench.bus.selection import probe_bus, refuse_in_process_bus
+            from bench.drive.run import run_bus_config
+
+            bus = run_bus_config(build_config(None, ecu=args.ecu))
+            refuse_in_process_bus(bus, "the campaign's runs talk to an emulator and a capture in other processes")
+            probe_bus(bus)
         check_writable(args.out)  # before any worker starts
         with hold_folder(args.out):  # one campaign per folder, refused before the engine starts
             return _start(args, base, arms)

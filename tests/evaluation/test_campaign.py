@@ -142,3 +142,16 @@ def test_the_weights_default_is_said_to_be_the_regimes():
 
     text = " ".join(build_parser().format_help().split())
     assert "(default: the regime's own, nets/weights/<regime>: --regime's, nets/weights/robust without it" in text
+
+
+@pytest.mark.parametrize("env, says", [("CAN_INTERFACE", "virtual bus exists only inside one process"),
+                                       ("CAN_CONFIG", "CAN_CONFIG is not JSON")])
+def test_a_bus_no_run_can_use_is_one_line_before_the_campaign(tmp_path, monkeypatch, capsys, env, says):
+    """Every run of the campaign would have failed on its own; the campaign says so once, first."""
+    from bench.evaluation.campaign import main
+
+    monkeypatch.setenv(env, "virtual" if env == "CAN_INTERFACE" else "{bad")
+    assert main(["--routes", "1", "--strategies", "basic", "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("eval: CAN bus:") and says in err[0]
+    assert not (tmp_path / "c").exists()

@@ -148,9 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bus      {config.describe()}", flush=True)
     try:
         bus = open_bus(config, node="replay")
-    except can.CanError as exc:
+    except can.CanError as exc:  # a bus that does not open is the setup's, as on every entry point: exit 2
         print(f"replay: {exc}", file=sys.stderr)
-        return 1
+        return 2
     result = None
     try:
         result = replay(frames, bus, speed=args.speed, ignore_timestamps=args.ignore_timestamps,

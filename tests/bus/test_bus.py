@@ -473,3 +473,15 @@ def test_two_processes_exchange_frames(bus_config):
         assert child.proc.wait(timeout=10) == 0
     finally:
         child.close()
+
+
+def test_replay_bus_on_a_bus_that_does_not_open_is_exit_2(tmp_path):
+    """A bus that does not open is the setup's, exit 2 as on every entry point (replay said 1)."""
+    log = tmp_path / "one.log"
+    log.write_text("(1.0) vcan0 123#00\n")
+    run = subprocess.run([sys.executable, "-m", "bench", "replay", "bus", "--no-progress", "-i", "socketcan", "-c",
+                          "vcan-no-such", str(log)], cwd=REPO, capture_output=True, text=True, timeout=120,
+                         env={k: v for k, v in os.environ.items() if k not in CAN_ENV})
+    assert run.returncode == 2, run.stderr
+    lines = [line for line in run.stderr.splitlines() if line.strip() and not line.startswith("pybullet")]
+    assert len(lines) == 1 and lines[0].startswith("replay: ") and "vcan-no-such" in lines[0], run.stderr

@@ -32,8 +32,10 @@ from .store import ResultsStore
 MAX_ATTEMPTS = 3
 
 
-@functools.lru_cache(maxsize=None)
 def _file_hash(path: str) -> str | None:
+    """The content hash of a layout or regime file (None: a shipped name), read each time (a few kB):
+    a campaign rewrites its layouts/ files, and a cache by path gave a second campaign in the same
+    process, with another seed, the first one's hashes (it resumed the first one's runs)."""
     p = Path(path)
     if p.suffix in (".yaml", ".yml", ".json") and p.is_file():
         return "sha256:" + hashlib.sha256(p.read_bytes()).hexdigest()

@@ -245,3 +245,13 @@ def test_bad_engine_input_is_one_line_and_exit_2(tmp_path, args, says):
 def test_local_engine_is_the_default_process_pool():
     assert LocalEngine(2).workers == 2 and engines.make_engine("local", 3, "auto").workers == 3
     assert isinstance(engines.make_engine("ray", 3, "auto"), engines.RayEngine)
+
+
+def test_run_key_reads_a_rewritten_layout_file_again(tmp_path):
+    """A campaign rewrites its layouts/ files; a second campaign in the same process, with another
+    seed, got the first one's layout hash from a cache by path, and would resume its runs."""
+    arms = [Arm("basic", "basic")]
+    first = plan_tasks(tmp_path / "c", ["loop"], 1, arms, {}, seed=1)[0]
+    key = run_key(first)[0]
+    second = plan_tasks(tmp_path / "c", ["loop"], 1, arms, {}, seed=2)[0]
+    assert second.layout_file == first.layout_file and run_key(second)[0] != key

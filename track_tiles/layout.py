@@ -25,13 +25,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
 import yaml
 
-from selector.config_checks import duplicate_key
+from selector.config_checks import PLAIN_NAME, PLAIN_NAME_RULE, duplicate_key
 
 from .catalogue import ROTATIONS, Port, Side, TileKind, lookup, rotate_port, rotated_footprint, CATALOGUE
 
@@ -190,8 +189,6 @@ def _parse_side(value: object) -> Side | None:
     raise ValueError(f"heading {value!r} is not one of N, E, S, W (or north, east, south, west)")
 
 
-NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
-NAME_RULE = "1-64 letters, digits, '_', '-' or '.', not starting with '.', '_' or '-'"
 
 
 def _layout_name(top: dict, source: str) -> tuple[str, Problem | None]:
@@ -204,10 +201,10 @@ def _layout_name(top: dict, source: str) -> tuple[str, Problem | None]:
     else:
         line = node.start_mark.line + 1
         if not isinstance(node, yaml.ScalarNode) or node.tag == "tag:yaml.org,2002:null":
-            return FsPath(source).stem, Problem(f"`name` must be a plain name ({NAME_RULE})", line)
+            return FsPath(source).stem, Problem(f"`name` must be a plain name ({PLAIN_NAME_RULE})", line)
         name, where = str(node.value), "`name`"
-    if not NAME_PATTERN.fullmatch(name):
-        return name, Problem(f"{where} {name[:80]!r} is not a plain name: {NAME_RULE}", line)
+    if not PLAIN_NAME.fullmatch(name):
+        return name, Problem(f"{where} {name[:80]!r} is not a plain name: {PLAIN_NAME_RULE}", line)
     return name, None
 
 

@@ -18,14 +18,14 @@ from __future__ import annotations
 import enum
 import functools
 import math
-import re
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
 
-from selector.config_checks import (ConfigError, check_numbers, compose_config_yaml, finite_number, interval,
+from selector.config_checks import (PLAIN_NAME, PLAIN_NAME_RULE, ConfigError, check_numbers, compose_config_yaml,
+                                    finite_number, interval,
                                     load_config_yaml, read_config_text,
                                     refuse_duplicate_keys, yaml_error_line)
 
@@ -247,17 +247,13 @@ def _parse_regimes(source: str, text: str) -> tuple[tuple[str, Regime], ...]:
     out = {}
     for name, settings in data.items():
         where = f"{source}:{lines.get(str(name), 1)}"
-        if not isinstance(name, str) or not REGIME_NAME.fullmatch(name):
+        if not isinstance(name, str) or not PLAIN_NAME.fullmatch(name):
             # it names the weights' folder (nets/weights/<name>) and a run's preset folder
-            raise ConfigError(f"{where}: a regime's name is 1-64 letters, digits, '_', '-' or '.' (not starting "
-                              f"with '.', '_' or '-'), got {name!r}")
+            raise ConfigError(f"{where}: a regime's name is {PLAIN_NAME_RULE}, got {name!r}")
         if not isinstance(settings, dict):
             raise ConfigError(f"{where}: regime {name!r} is a mapping of its settings")
         out[name] = _regime(name, settings, lines, source, prefix=f"{name}.", with_name=False)
     return tuple(out.items())
-
-
-REGIME_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 
 def _key_lines(node: Any, prefix: str = "") -> dict[str, int]:

@@ -332,6 +332,11 @@ class Summary:
         return asdict(self)
 
 
+CAR_FAILURES = (EventKind.LEFT_ROAD, EventKind.COLLISION, EventKind.OFF_ROUTE, EventKind.MISSED_GOAL)
+FAILURE_WORDS = {EventKind.LEFT_ROAD: "left the road", EventKind.COLLISION: "collision",
+                 EventKind.OFF_ROUTE: "left its route", EventKind.MISSED_GOAL: "stopped past the goal"}
+
+
 def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_length: float,
               bench_overrun: str | None = None) -> Summary:
     """`bench_overrun`: why the bench's own timing broke its contract in this run (real time), if it
@@ -354,6 +359,12 @@ def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_leng
         reason = "stopped: " + next(e.detail for e in events if e.kind is EventKind.OUTPUT_FAILED)
     elif bench_overrun is not None:
         reason = bench_overrun
+    elif (lost := next((e for e in events if e.kind is EventKind.ECU_LOST), None)) is not None and not any(
+            e.kind in CAR_FAILURES and e.t < lost.t for e in events):
+        # the ECU was lost first: what the car did after it, in the bench's own failsafe stop (wheels
+        # straight, mid-bend too), is not the run's cause
+        after = sorted({FAILURE_WORDS[e.kind] for e in events if e.kind in CAR_FAILURES})
+        reason = "actuator ECU lost" + (f" (then {', '.join(after)} in the bench's failsafe stop)" if after else "")
     elif left_road:
         reason = "left the road"
     elif collisions:

@@ -47,7 +47,7 @@ from bench.nodes.faults import make_injector
 from .loop import DriveConfig, DriveInterrupted, DriveOutputError, DriveResult, drive
 from .expert import ExpertDriver, expert_config
 from .figures import speed_figure
-from .metrics import read_time_series
+from .metrics import EventKind, read_time_series
 from .pilot import Pilot, PilotResults
 from .plant_setup import plant_config_for
 from .run_figures import path_figure, route_figure, wanted
@@ -329,6 +329,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                     log(f"timing   {timing_line(extra['timing'])}")
                 else:
                     extra["timing"] = not_applicable("lockstep: the plant waits for the ECU, no deadline to miss")
+                extra["ecu_safe_stops"] = sum(1 for e in result.events if e.kind is EventKind.ECU_SAFE_STOP)
                 extra["ecu_rejects"] = actuation.ecu_rejects()
                 extra["bench_rejects"] = actuation.bench_rejects()  # the ECU's frames that failed the bench's checks
                 if any(extra["bench_rejects"].values()):

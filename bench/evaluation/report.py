@@ -115,11 +115,29 @@ def table_row(r: RunResult) -> dict:
         "compute_ms": compute.get("mean"),
         "compute_p99_ms": compute.get("p99"),
         "capture": s.get("capture", "n/a"),  # n/a: a summary from before the capture block
+        "faults_inserted": {k: v for k, v in (s.get("faults_inserted") or {}).items() if v},
+        "faults": faults_text(s),
         "timing": timing_text(s.get("timing")),
         "timing_kept": (s.get("timing") or {}).get("contract_kept"),  # None: no deadlines (lockstep)
         "regime": s.get("regime"),
         "regime_mismatch": [str(x) for x in s.get("regime_mismatch") or ()],
     }
+
+
+def faults_text(summary: Mapping) -> str:
+    """What the run's frames went through: the faults inserted, the ECU's rejects and SAFE_STOPs
+    ("none" for a run without any: the paper's experiment); a run with faults is no paper result."""
+    parts = []
+    inserted = {k: v for k, v in (summary.get("faults_inserted") or {}).items() if v}
+    if inserted:
+        parts.append("inserted " + ", ".join(f"{k} {v}" for k, v in sorted(inserted.items())))
+    rejects = {k: v for k, v in (summary.get("ecu_rejects") or {}).items() if v}
+    if rejects:
+        parts.append(f"ECU rejected {sum(rejects.values())} (" + ", ".join(f"{k} {v}" for k, v in sorted(rejects.items()))
+                     + ")")
+    if summary.get("ecu_safe_stops"):
+        parts.append(f"ECU SAFE_STOP {summary['ecu_safe_stops']}x")
+    return "; ".join(parts) or "none"
 
 
 def capture_text(capture: dict | None) -> str:

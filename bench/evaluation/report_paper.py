@@ -31,21 +31,37 @@ NETWORK_ENTRIES = ("TURN_LEFT", "TURN_RIGHT", "CROSS_CROSSING")  # switches that
 
 # metrics.summarise's reasons of a drive the bench ended, not the car: Ctrl-C, a run folder that took
 # no more output ("stopped: ..."), the bench braking the car after a lost capture ("stopped: ..."), the
-# bench's own timing broken. Such a run says nothing about its strategy: a claim on it is null.
-NOT_A_RESULT = ("interrupted", "stopped: ", "bench overrun")
+# bench's own timing broken, the ECU lost (the bench's failsafe stop drove the rest), the time limit
+# (the user's: a 2 s limit said "basic fails at the turn"). Such a run says nothing about its
+# strategy: a claim on it is null.
+NOT_A_RESULT = ("interrupted", "stopped: ", "bench overrun", "actuator ECU lost", "timeout")
 
 
 def not_a_result(row: Mapping | None) -> str | None:
-    """Why a failed run is no result of its strategy (its reason), or None (it is one)."""
-    if row is None or row.get("result") != "failed":
+    """Why a run is no result of its strategy (a failed run's reason, or the faults injected into
+    any run: the paper's experiment has none), or None (it is one)."""
+    if row is None:
+        return None
+    faults = {k: v for k, v in (row.get("faults_inserted") or {}).items() if v}
+    if faults:
+        return "faults injected: " + ", ".join(f"{k} {v}" for k, v in sorted(faults.items()))
+    if row.get("result") != "failed":
         return None
     reason = str(row.get("reason") or "")
     return reason if reason.startswith(NOT_A_RESULT) else None
 
 
+def _no_result(row: Mapping) -> str:
+    """'<strategy> did not finish its drive (why)', or for a run with faults '<strategy> ran with faults
+    injected: ...' (it may have finished: it is still no result of the paper's experiment)."""
+    why = not_a_result(row)
+    if why and why.startswith("faults injected"):
+        return f"{row['strategy']} ran with {why}"
+    return f"{row['strategy']} did not finish its drive ({why})"
+
+
 def _no_result_text(rows: Sequence[Mapping]) -> str:
-    return "; ".join(f"{r['strategy']} did not finish its drive ({not_a_result(r)}): it says nothing about the "
-                     "claim" for r in rows)
+    return "; ".join(f"{_no_result(r)}: it says nothing about the claim" for r in rows)
 
 
 def outcome_text(row: Mapping) -> str:
@@ -147,7 +163,7 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
                        "text": "transition or interpolation did not run"})
     else:
         failed = [r for r in pair if r["result"] == "failed"]
-        unfinished = [r for r in failed if not_a_result(r)]
+        unfinished = [r for r in pair if not_a_result(r)]  # a success with faults injected too
         text = "; ".join(f"{r['strategy']} {outcome_text(r)}" for r in pair if r not in unfinished)
         for r in failed:
             last = _before_failure(r, sw.get(r["strategy"], []))
@@ -169,10 +185,10 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
                     f"(transition / interpolation {ratio:.2f}x, the paper's {PAPER_RATIO:.2f}x)")
             if tr.get("mse_after_launch") is not None and ip.get("mse_after_launch") is not None:
                 text += f"; after the launch {tr['mse_after_launch']:.4f} and {ip['mse_after_launch']:.4f}"
-            if failed:  # a failed run's error is of the part of the route it drove
+            if failed or unfinished:  # a failed run's error is of the part of the route it drove
                 text = ("not comparable, " + " and ".join(
-                    f"{r['strategy']} {'did not finish its drive (' + not_a_result(r) + ')' if not_a_result(r) else 'failed'}"
-                    for r in failed) + ": " + text)
+                    _no_result(r) if not_a_result(r) else f"{r['strategy']} failed"
+                    for r in failed + [u for u in unfinished if u not in failed]) + ": " + text)
             elif ratio <= 1:
                 peaks = {k: max((m for m in sw.get(k, []) if m.get("peak_sq_error") is not None),
                                 key=lambda m: m["peak_sq_error"], default=None)
@@ -180,7 +196,7 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
                 text += "; the largest spikes: " + "; ".join(
                     f"{k} {m['peak_sq_error']:.3f} after {m['from']} -> {m['to']} at {m['t']:.2f} s"
                     for k, m in peaks.items() if m is not None)
-            claims.append({"claim": claim, "agrees": None if failed else ratio > 1, "text": text})
+            claims.append({"claim": claim, "agrees": None if failed or unfinished else ratio > 1, "text": text})
 
     hybrid = rows.get("hybrid")
     others = [rows[k] for k in ("transition", "interpolation") if k in rows and rows[k].get("time_s")]
@@ -227,8 +243,9 @@ def comparison_sentence(row: Mapping, rows: Mapping[str, Mapping], switches: Seq
                 f"switches{ref}.")
     ours = outcome_text(row)
     if why := not_a_result(row):
-        return (f"Cannot tell: the drive did not finish ({why}), so it says nothing against the paper's result: "
-                f"{paper['text']}.")
+        what = f"the run {why}" if why.startswith("faults injected") else f"the drive did not finish ({why})"
+        what = what.replace("the run faults injected", "the run had faults injected")
+        return f"Cannot tell: {what}, so it says nothing against the paper's result: {paper['text']}."
     succeeded = row["result"] != "failed"
     if name == "basic":
         agree = "Agrees" if row["result"] != "clean" else "Differs"

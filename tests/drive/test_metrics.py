@@ -44,6 +44,17 @@ def test_failure_reasons():
     assert summarise(s, [], 5.0).completion_pct == pytest.approx(40.0)
 
 
+def test_an_ecu_lost_first_is_the_reason_whatever_the_failsafe_stop_did_after():
+    """The bench's own failsafe stop (wheels straight) after a lost ECU may leave the road in a
+    bend: the run failed because the ECU was lost, not because the car left the road."""
+    s = series(lateral_offset=[0, 0], target_speed=[1, 1], speed=[1, 1], progress=[0.0, 0.4])
+    lost_first = [Event(0.01, EventKind.ECU_LOST, 1.0), Event(0.03, EventKind.LEFT_ROAD, 1.1)]
+    assert summarise(s, lost_first, 5.0).reason == "actuator ECU lost (then left the road in the bench's failsafe stop)"
+    assert summarise(s, lost_first[:1], 5.0).reason == "actuator ECU lost"
+    road_first = [Event(0.01, EventKind.LEFT_ROAD, 1.0), Event(0.03, EventKind.ECU_LOST, 1.1)]
+    assert summarise(s, road_first, 5.0).reason == "left the road"
+
+
 def test_lane_bounds_come_from_the_lines():
     right, left = lane_bounds(DEFAULT_SPEC)
     assert right == pytest.approx(-(0.1 + 0.02)) and left == pytest.approx(0.1 + 0.0075)

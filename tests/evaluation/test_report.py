@@ -280,7 +280,8 @@ def test_one_report_refuses_a_strategy_twice_and_runs_of_other_presets_layouts_o
 
 
 @pytest.mark.parametrize("reason", ["interrupted", "stopped: cannot write to series.csv: No space left on device",
-                                    "bench overrun: a cycle started 150 ms late"])
+                                    "bench overrun: a cycle started 150 ms late", "timeout",
+                                    "actuator ECU lost (then left the road in the bench's failsafe stop)"])
 def test_a_drive_the_bench_ended_makes_no_paper_claim_false(tmp_path, reason):
     """Ctrl-C during the hybrid drive made "hybrid is the slowest" false: it cannot tell."""
     runs = _preset(tmp_path, False, 0, 1.1, 16.25)
@@ -306,3 +307,20 @@ def test_a_drive_the_bench_ended_makes_no_paper_claim_false(tmp_path, reason):
     write_report(runs, tmp_path / "report.html")  # a real failure of the pair still refutes "both succeed"
     claims = {c["claim"]: c for c in json.loads((tmp_path / "report.json").read_text())["vs_paper"]}
     assert claims["transition and interpolation succeed"]["agrees"] is False
+
+
+def test_a_run_with_faults_injected_is_no_paper_result_and_the_report_shows_its_faults(tmp_path):
+    """A run with faults injected (frames dropped, corrupted) is no run of the paper's experiment,
+    whatever its outcome: its claims cannot tell, and the table shows the faults, the ECU's rejects
+    and SAFE_STOPs (the report said nothing of them)."""
+    runs = _preset(tmp_path, False, 0, 1.1, 16.25)
+    _set(tmp_path / "transition", faults_inserted={"dropped": 12, "corrupted": 0}, ecu_rejects={"CRC_ERROR": 3},
+         ecu_safe_stops=2)
+    text = write_report(runs, tmp_path / "report.html").read_text()
+    claims = {c["claim"]: c for c in json.loads((tmp_path / "report.json").read_text())["vs_paper"]}
+    pair = claims["transition and interpolation succeed"]
+    assert pair["agrees"] is None and "transition ran with faults injected: dropped 12" in pair["text"], pair
+    assert claims["interpolation's speed error is below transition's"]["agrees"] is None
+    assert "inserted dropped 12; ECU rejected 3 (CRC_ERROR 3); ECU SAFE_STOP 2x" in text
+    row = json.loads((tmp_path / "report.json").read_text())["runs"]["transition"]
+    assert row["vs_paper"].startswith("Cannot tell: the run had faults injected: dropped 12")

@@ -13,6 +13,7 @@ of what ran are written (`RunInterrupted`, `RunOutputError` carry them to the co
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import time
 from contextlib import ExitStack
@@ -32,7 +33,7 @@ from track_tiles.spec import DEFAULT_SPEC
 from track_tiles.surface import RoadSurface
 from can_dbc.codec import Codec
 
-from bench.ecu.emulator import READY_PREFIX as EMULATOR_READY, limit_cli_args
+from bench.ecu.emulator import DONE_PREFIX as EMULATOR_DONE, READY_PREFIX as EMULATOR_READY, limit_cli_args
 from bench.ecu.logic import EcuConfig
 from bench.bus.selection import BusConfig, new_run_id, open_bus, resolve_bus_config
 from bench.bus.capture import CaptureWatch, start_capture
@@ -248,6 +249,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
     realtime = None
     shield = None
     emulator_pids: list[int] = []
+    emulators: list[ChildProcess] = []  # the emulator started for the run: its final counts, once it ended
     watch: CaptureWatch | None = None
     result: DriveResult | None = None
     ended: DriveInterrupted | DriveOutputError | None = None
@@ -286,6 +288,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                         log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
                             f"{capture.log_path.name}")
                         emulator_pids.append(emulator.pid)
+                        emulators.append(emulator)
                     run_id = f"--run-id {bus_config.run_id} " if bus_config.host_local and bus_config.run_id else ""
                     log(f"routes   new destinations from a command centre: python -m bench command-centre "
                         f"{run_id}--goal X,Y")
@@ -330,7 +333,10 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                 else:
                     extra["timing"] = not_applicable("lockstep: the plant waits for the ECU, no deadline to miss")
                 extra["ecu_safe_stops"] = sum(1 for e in result.events if e.kind is EventKind.ECU_SAFE_STOP)
-                extra["ecu_rejects"] = actuation.ecu_rejects()
+                # the emulator's own final counts where it said them at its end (EcuStatus reports one
+                # reason per 100 ms: its last round's rejects were not in yet), else what EcuStatus said
+                final = _emulator_totals(emulators[0]) if emulators else None
+                extra["ecu_rejects"] = final["rejected"] if final else actuation.ecu_rejects()
                 extra["bench_rejects"] = actuation.bench_rejects()  # the ECU's frames that failed the bench's checks
                 if any(extra["bench_rejects"].values()):
                     log(f"bench    {sum(extra['bench_rejects'].values())} frames under the ECU's identifiers failed the "
@@ -353,6 +359,18 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
         if ctrl_c is not None and ctrl_c.pressed:  # Ctrl-C after the drive: held until its results were written
             raise RunInterrupted(driven)
     return driven
+
+
+def _emulator_totals(emulator: ChildProcess) -> dict | None:
+    """The totals the emulator printed as it ended (EMULATOR DONE {...}), or None (killed, or none)."""
+    for line in reversed(emulator.stdout):
+        if line.startswith(EMULATOR_DONE):
+            try:
+                totals = json.loads(line[len(EMULATOR_DONE):])
+            except ValueError:
+                return None
+            return totals if isinstance(totals, dict) and isinstance(totals.get("rejected"), dict) else None
+    return None
 
 
 def _write_results(folder: RunFolder, run: PreparedRun, pilot: Pilot, result: DriveResult, routes: RouteService,

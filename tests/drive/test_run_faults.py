@@ -705,3 +705,16 @@ def test_cli_folder_fills_mid_run_clean_stop_exit_2(tmp_path):
         assert len(series) > 100 and len(read_time_series(files["series.csv"])["t"]) == len(series) - 1
         assert_whole_lines(files["can.log"], LOG_LINE)
         read_candump(files["can.log"])
+
+
+def test_the_emulators_reject_counts_are_its_final_ones(tmp_path):
+    """EcuStatus reports one reject reason per 100 ms, so at a run's end its counts were up to a
+    round old (211 of 250 corrupted frames); the emulator's own counts at its end are exact."""
+    from bench.drive.run import drive_configured, prepare
+
+    config = build_config(None, layout="loop", pilot="expert", ecu="emulator", time_limit=3.0, figures="none",
+                          fault_corrupt_pct=100.0, out=str(tmp_path / "run"))
+    driven = drive_configured(config, prepare(config), log=lambda *a, **k: None)
+    summary = driven.folder.read_summary()
+    corrupted = summary["faults_inserted"]["corrupted"]
+    assert corrupted > 100 and summary["ecu_rejects"]["CRC_ERROR"] == corrupted

@@ -163,6 +163,7 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
     progress: RouteProgress | None = None
     cycle = 0
     in_safe_stop = False
+    ecu_modes: set[EcuState] = set()  # the modes the ECU reported (a run whose ECU never became active says so)
     braking_to_stop = False  # the capture was lost and on_capture_loss is STOP
     cmd = None
     last_cmd = DriveCommand(0.0, 0.0, Behavior.FOLLOW_LANE)
@@ -222,6 +223,7 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
                     state, progress = _failsafe_stop(plant, config, recorder, tracker, route, state, progress,
                                                      last_cmd.behavior, pilot_every)
                     break
+                ecu_modes.add(reply.ecu_mode)
                 safe_stop = reply.ecu_mode in (EcuState.SAFE_STOP, EcuState.FAULT)
                 if safe_stop and not in_safe_stop:
                     detector.add(Event(state.t, EventKind.ECU_SAFE_STOP, progress.s if progress else 0.0,
@@ -234,8 +236,10 @@ def drive(plant: Plant, route: Route, pilot: Pilot, surface: RoadSurface, series
                 _timing_events(timing, detector, progress)
                 state = plant.step(reply.actuator)
             else:
+                never = ("" if EcuState.ACTIVE in ecu_modes else
+                         f"; the ECU never became active, {' / '.join(sorted(m.name for m in ecu_modes))} throughout")
                 detector.add(Event(state.t, EventKind.TIMEOUT, progress.s if progress else 0.0,
-                                   f"time limit {config.time_limit:g} s"))
+                                   f"time limit {config.time_limit:g} s{never}"))
         except KeyboardInterrupt as exc:
             ended = exc
             detector.add(Event(state.t, EventKind.INTERRUPTED, progress.s if progress else 0.0, "Ctrl-C (SIGINT)"))

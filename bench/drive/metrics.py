@@ -377,8 +377,12 @@ def summarise(series: dict[str, np.ndarray], events: Iterable[Event], route_leng
         reason = "actuator ECU lost"
     elif EventKind.RUN_STOPPED in kinds:
         reason = "stopped: " + next(e.detail for e in events if e.kind is EventKind.RUN_STOPPED)
-    elif EventKind.TIMEOUT in kinds:
-        reason = "timeout"
+    elif EventKind.TIMEOUT in kinds:  # with what the ECU did, where it explains the car's standing still
+        detail = next(e.detail for e in events if e.kind is EventKind.TIMEOUT)
+        notes = [detail.split("; ", 1)[1]] if "; " in detail else []
+        if stops := kinds.count(EventKind.ECU_SAFE_STOP):
+            notes.append(f"the ECU went to SAFE_STOP {stops}x")
+        reason = "timeout" + (f" ({'; '.join(notes)})" if notes else "")
     else:
         reason = "did not reach the destination"
     n = len(t)

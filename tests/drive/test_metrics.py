@@ -55,6 +55,17 @@ def test_an_ecu_lost_first_is_the_reason_whatever_the_failsafe_stop_did_after():
     assert summarise(s, road_first, 5.0).reason == "left the road"
 
 
+def test_a_timeout_says_what_the_ecu_did():
+    """A timeout of a car that never moved because its ECU never became active (every DriveCommand
+    rejected) said only "timeout"; so did one with the ECU in SAFE_STOP again and again."""
+    s = series(lateral_offset=[0, 0], target_speed=[1, 1], speed=[0, 0], progress=[0.0, 0.0])
+    never = [Event(3.0, EventKind.TIMEOUT, 0.0, "time limit 3 s; the ECU never became active, INIT throughout")]
+    assert summarise(s, never, 5.0).reason == "timeout (the ECU never became active, INIT throughout)"
+    stops = [Event(1.0, EventKind.ECU_SAFE_STOP, 0.0), Event(2.0, EventKind.ECU_SAFE_STOP, 0.0),
+             Event(3.0, EventKind.TIMEOUT, 0.0, "time limit 3 s")]
+    assert summarise(s, stops, 5.0).reason == "timeout (the ECU went to SAFE_STOP 2x)"
+
+
 def test_lane_bounds_come_from_the_lines():
     right, left = lane_bounds(DEFAULT_SPEC)
     assert right == pytest.approx(-(0.1 + 0.02)) and left == pytest.approx(0.1 + 0.0075)

@@ -718,3 +718,14 @@ def test_the_emulators_reject_counts_are_its_final_ones(tmp_path):
     summary = driven.folder.read_summary()
     corrupted = summary["faults_inserted"]["corrupted"]
     assert corrupted > 100 and summary["ecu_rejects"]["CRC_ERROR"] == corrupted
+
+
+def test_a_run_whose_ecu_never_became_active_says_so(tmp_path):
+    """Every DriveCommand sent twice: the ECU's E2E validity never passes, it stays in INIT, the car
+    never moves; the run said only "timeout"."""
+    from bench.drive.run import drive_configured, prepare
+
+    config = build_config(None, layout="loop", pilot="expert", ecu="inprocess", time_limit=2.0, figures="none",
+                          fault_duplicate_pct=100.0, out=str(tmp_path / "run"))
+    driven = drive_configured(config, prepare(config), log=lambda *a, **k: None)
+    assert driven.result.summary.reason == "timeout (the ECU never became active, INIT throughout)"

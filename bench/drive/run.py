@@ -418,7 +418,7 @@ def timing_line(timing: dict) -> str:
     lat = timing["lateness_ms"]
     if lat["p99"] is None:
         return "no cycles"
-    text = (f"lateness p50 {lat['p50']:.2f} / p99 {lat['p99']:.2f} / max {lat['max']:.1f} ms, "
+    text = (f"lateness p50 {lat['p50']:.2f} / p99 {lat['p99']:.2f} / max {lat['max']:.2f} ms, "
             f"{timing['late_cycles']} late and {timing['missed_cycles']} missed of {timing['cycles']} cycles, "
             f"longest stall {timing['longest_stall_ms']:.1f} ms, {timing['overruns']} overrun(s)")
     if timing.get("run_delay_ms"):

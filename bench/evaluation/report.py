@@ -163,7 +163,7 @@ def timing_text(timing: dict | None) -> str:
     lat = timing.get("lateness_ms") or {}
     if lat.get("p99") is None:
         return "no cycles"
-    text = (f"lateness p99 {lat['p99']:.2f} / max {lat['max']:.1f} ms; {timing.get('missed_cycles')} missed, "
+    text = (f"lateness p99 {lat['p99']:.2f} / max {lat['max']:.2f} ms; {timing.get('missed_cycles')} missed, "
             f"{timing.get('late_cycles')} late of {timing.get('cycles')} cycles; longest stall "
             f"{timing.get('longest_stall_ms', 0):.1f} ms; {timing.get('overruns')} overrun(s)")
     if timing.get("run_delay_ms"):
@@ -296,6 +296,11 @@ def _header(results: Sequence[RunResult]) -> dict[str, str]:
         values = {r.name: str(r.summary.get(k, "?")) for r in results}
         header[k] = (next(iter(values.values())) if len(set(values.values())) == 1
                      else "; ".join(f"{v} ({name})" for name, v in values.items()))
+    experts = [r.name for r in results if r.summary.get("pilot") == "expert"]
+    # the expert drives without networks and selector: the page says so, not "behaviour networks (?)"
+    header["pilot"] = ("the expert driver (no networks, no Behavior Selector)" if len(experts) == len(results) else
+                       f"behaviour networks ({header['weights']}) chosen by the Behavior Selector"
+                       + (f"; the expert driver ({', '.join(experts)})" if experts else ""))
     return header
 
 

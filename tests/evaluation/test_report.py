@@ -140,7 +140,7 @@ def test_the_report_shows_the_bench_timing_of_a_realtime_run_and_na_in_lockstep(
     lock_summary["timing"] = {"applicable": False, "why": "lockstep: the plant waits for the ECU"}
     (lock / "summary.json").write_text(json.dumps(lock_summary))
     text = write_report([rt, lock], tmp_path / "report.html").read_text()
-    assert ("<span class='fail'>lateness p99 0.50 / max 150.2 ms; 14 missed, 15 late of 400 cycles; longest stall "
+    assert ("<span class='fail'>lateness p99 0.50 / max 150.20 ms; 14 missed, 15 late of 400 cycles; longest stall "
             "150.4 ms; 1 overrun(s); unscheduled 3.0 ms; scheduling not permitted (SCHED_FIFO 20: loop: Operation "
             "not permitted); the bench BROKE its timing contract</span>") in text
     assert "n/a (lockstep)" in text
@@ -324,3 +324,11 @@ def test_a_run_with_faults_injected_is_no_paper_result_and_the_report_shows_its_
     assert "inserted dropped 12; ECU rejected 3 (CRC_ERROR 3); ECU SAFE_STOP 2x" in text
     row = json.loads((tmp_path / "report.json").read_text())["runs"]["transition"]
     assert row["vs_paper"].startswith("Cannot tell: the run had faults injected: dropped 12")
+
+
+def test_an_expert_runs_report_names_the_expert_as_its_pilot(tmp_path):
+    """It said "pilot: behaviour networks (?) chosen by the Behavior Selector"."""
+    beh = ["FOLLOW_LANE"] * 10
+    run = _set(_run(tmp_path / "expert", "", True, [1.0] * 10, [1.0] * 10, beh), pilot="expert")
+    text = write_report([run], tmp_path / "report.html").read_text()
+    assert "pilot: the expert driver (no networks, no Behavior Selector);" in text and "(?)" not in text

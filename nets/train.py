@@ -31,8 +31,11 @@ next instruction, over the episodes; and the same percentiles over every frame o
 from __future__ import annotations
 
 import math
+import os
 import platform
+import shutil
 import sys
+import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -323,17 +326,25 @@ def train_all(data: str | Path, out: str | Path, behaviors: Iterable[Any] | None
             raise DatasetError(f"{manifest_path}: the networks there were trained on other camera settings, "
                                "turn distance or regime; retrain all of them (or write to another folder)")
     out.mkdir(parents=True, exist_ok=True)
-    for b in wanted:
-        ds = datasets[b]
-        res = train_network(ds, configs[b], train_cfg, progress=progress, log=log)
-        file = weights_file_name(b)
-        sha = save_weights(out / file, res.net.state_dict(), configs[b], b, camera)
-        networks[NETWORK_BEHAVIORS[b]] = {
-            "behavior": b.name, "behavior_value": int(b), "file": file, "sha256": sha,
-            "config": configs[b].to_dict(), "parameters": res.net.parameter_count(),
-            "data_hash": dataset_hash(ds.path), **res.info,
-            "entry_interface": entry_interface(ds),
-        }
+    # Trained into a staging folder beside `out` and moved in with the manifest only once all are
+    # done: a Ctrl-C (or a crash) mid-way left new weight files under the old manifest, and every
+    # later use refused the folder (the shipped weights, for `make train`).
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.training-", dir=out.parent))
+    try:
+        for b in wanted:
+            ds = datasets[b]
+            res = train_network(ds, configs[b], train_cfg, progress=progress, log=log)
+            file = weights_file_name(b)
+            sha = save_weights(staging / file, res.net.state_dict(), configs[b], b, camera)
+            networks[NETWORK_BEHAVIORS[b]] = {
+                "behavior": b.name, "behavior_value": int(b), "file": file, "sha256": sha,
+                "config": configs[b].to_dict(), "parameters": res.net.parameter_count(),
+                "data_hash": dataset_hash(ds.path), **res.info,
+                "entry_interface": entry_interface(ds),
+            }
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)  # `out` as it was
+        raise
     networks = {k: networks[k] for k in NETWORK_BEHAVIORS.values() if k in networks}
     total = round(time.perf_counter() - t0, 1)
     manifest = {
@@ -354,7 +365,12 @@ def train_all(data: str | Path, out: str | Path, behaviors: Iterable[Any] | None
                      "command": command},
         "networks": networks,
     }
-    write_manifest(out, manifest)
+    try:
+        for b in wanted:  # each file whole (a rename), then the manifest that names them
+            os.replace(staging / weights_file_name(b), out / weights_file_name(b))
+        write_manifest(out, manifest)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     if log:
         log(f"trained {len(wanted)} network(s) in {total:.0f} s -> {out}/ ({', '.join(weights_file_name(b) for b in wanted)}, "
             "manifest.json)")
@@ -396,6 +412,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed < 0:  # numpy refuses it only after the data is loaded, without naming the flag
         print(f"error: --seed must be a non-negative integer, got {args.seed}", file=sys.stderr)
         return 2
+    if (problem := _unwritable(Path(args.out))) is not None:  # before the data is loaded and trained on
+        print(f"error: --out {args.out}: {problem}", file=sys.stderr)
+        return 2
     try:
         cfg = TrainConfig(max_epochs=args.epochs, patience=args.patience, seed=args.seed, threads=args.threads,
                           augment=not args.no_augment)
@@ -406,7 +425,26 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"error: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"interrupted: no network written, {args.out} is as it was", file=sys.stderr)
+        return 130
     return 0
+
+
+def _unwritable(out: Path) -> str | None:
+    """Why `out` cannot take the weights (not a folder, read-only, full), or None."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-probe-"):
+            pass
+        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.write-probe-"):
+            pass  # the staging folder is made beside it
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
 
 
 if __name__ == "__main__":

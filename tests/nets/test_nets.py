@@ -177,6 +177,46 @@ def test_the_manifest_carries_the_datasets_regime_and_they_must_agree(tmp_path):
     assert before["regime"] is None  # data of before regimes: none
 
 
+def test_ctrl_c_in_training_leaves_the_weights_folder_as_it_was(tmp_path, monkeypatch, capsys):
+    """Ctrl-C after the first network of a retraining: new weight files under the old manifest made
+    every later use refuse the folder (`make train` writes into the shipped weights). The folder is
+    as it was, no staging folder is left, and the command line says so in one line (exit 130)."""
+    import nets.train as train_mod
+
+    data = make_dataset(tmp_path / "data", behaviors=("turn_left", "cross_crossing"), routes=2, episodes=1,
+                        frames=8)
+    tiny = replace(FAST, max_epochs=1)
+    out = tmp_path / "w"
+    train_all(data, out, train_cfg=tiny, behaviors=("turn_left", "cross_crossing"), progress=False, log=None)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    calls = []
+    original = train_mod.train_network
+
+    def second_interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(train_mod, "train_network", second_interrupted)
+    code = train_mod.main(["--data", str(data), "--out", str(out), "--epochs", "1", "--quiet", "--seed", "7",
+                           "--behaviors", "turn_left", "cross_crossing"])
+    assert code == 130 and capsys.readouterr().err.strip() == f"interrupted: no network written, {out} is as it was"
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data", "w"]  # no staging folder left
+    read_manifest(out)  # still a whole set of weights
+
+
+def test_train_refuses_an_out_it_cannot_write_before_any_work(tmp_path, capsys):
+    import nets.train as train_mod
+
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert train_mod.main(["--data", str(tmp_path / "nodata"), "--out", str(afile), "--epochs", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: --out {afile}: ") and len(err.splitlines()) == 1
+
+
 def test_entry_interface_reads_the_first_frames(tmp_path):
     data = make_dataset(tmp_path / "data", behaviors=("turn_left",), routes=2, episodes=1, frames=10)
     ds = load_dataset(data / "turn_left")

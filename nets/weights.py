@@ -53,8 +53,10 @@ SUFFIX = ".safetensors"
 #: Camera settings that change what a network sees; each must match between the weights, the
 #: manifest and the camera the networks are run with (the renderer backend and frame rate do not
 #: change the picture: the two backends are pixel-identical on the ground).
+# the ground texture's resolution too: the frames of another one are not those the networks learnt
+# from (32 px/m instead of 256 doubled the lateral error without a word)
 CAMERA_KEYS = ("width", "height", "vfov_deg", "mount_height", "mount_x", "pitch_deg",
-               "input_width", "input_height")
+               "input_width", "input_height", "texture_px_per_m")
 METADATA_KEY = "selector_bench"  # the safetensors metadata entry (sorted JSON) this project writes
 
 

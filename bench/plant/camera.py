@@ -97,7 +97,8 @@ def camera_settings(camera: CameraConfig | None = None, car=None) -> dict:
     car = car or DEFAULT_CAR
     return {"width": camera.width, "height": camera.height, "vfov_deg": math.degrees(car.camera_vfov),
             "mount_height": car.camera_height, "mount_x": car.camera_x,
-            "pitch_deg": math.degrees(car.camera_pitch), "input_width": INPUT_W, "input_height": INPUT_H}
+            "pitch_deg": math.degrees(car.camera_pitch), "input_width": INPUT_W, "input_height": INPUT_H,
+            "texture_px_per_m": camera.texture_px_per_m}
 
 
 @dataclass(frozen=True)

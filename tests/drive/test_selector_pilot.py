@@ -200,3 +200,12 @@ def test_braking_too_weak_for_the_stop_window_names_the_regime_knob(tmp_path):
         _run(tmp_path, "basic", ecu_max_decel=0.01, time_limit=1.0)
     _, driven = _run(tmp_path, "basic", ecu_max_decel=0.4, time_limit=1.0)
     assert driven.result.summary.duration > 0
+
+
+def test_a_ground_texture_other_than_the_weights_is_refused(tmp_path):
+    """--texture-px-per-m 32 gave the networks frames of another texture than they were trained on
+    (256 px/m): the lateral error doubled, without a word. It is a camera setting like the others."""
+    from nets.weights import WeightsError
+
+    with pytest.raises(WeightsError, match=r"texture_px_per_m: 32\.0 != 256\.0"):
+        _run(tmp_path, "basic", texture_px_per_m=32.0, time_limit=1.0)

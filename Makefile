@@ -81,7 +81,7 @@ eval: $(STAMP) ## the evaluation campaign: seeded routes on several layouts, eve
 ecu-c: $(STAMP) ## the actuator ECU's C codec from the DBC (cantools + E2E helpers in C) into ECU_C_OUT
 	$(PY) -m can_dbc.generate_c --out $(ECU_C_OUT)
 
-ecu-check: $(STAMP) ## ECU conformance suite R1..R11 (our emulator by default; ECU_CHECK_ARGS for a real ECU)
+ecu-check: $(STAMP) ## ECU conformance suite R1..R12 (our emulator by default; ECU_CHECK_ARGS for a real ECU)
 	$(PY) -m bench ecu-check $(ECU_CHECK_ARGS)
 
 render: $(STAMP) ## top-down PNG of LAYOUT into OUT

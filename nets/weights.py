@@ -228,8 +228,12 @@ def read_manifest(weights_dir: str | Path) -> dict[str, Any]:
     for key in ("networks", "camera", "turn_distance"):
         if key not in manifest:
             raise WeightsError(f"{path}: manifest lacks {key!r}")
-    if not isinstance(manifest["networks"], dict):
-        raise WeightsError(f"{path}: 'networks' must be an object")
+    for key in ("networks", "camera"):  # a null or a list here was an AttributeError in every user
+        if not isinstance(manifest[key], dict):
+            raise WeightsError(f"{path}: {key!r} must be an object, got {type(manifest[key]).__name__}")
+    for name, entry in manifest["networks"].items():  # no sha256: the files would load unchecked
+        if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
+            raise WeightsError(f"{path}: network {name!r} has no sha256 of its file")
     try:  # here, so that the error names the manifest (the selector's own check cannot)
         finite_number("turn_distance", manifest["turn_distance"], "(0, 10] m", where=str(path))
         if manifest.get("stop_distance") is not None:  # of the data; the selector's is its config's

@@ -294,6 +294,27 @@ def test_missing_manifest_and_missing_behaviour(weights):
         _load(weights)
 
 
+@pytest.mark.parametrize("key, value, says", [("camera", None, "'camera' must be an object, got NoneType"),
+                                               ("camera", [1, 2], "'camera' must be an object, got list"),
+                                               ("networks", [], "'networks' must be an object, got list")])
+def test_a_manifest_section_of_the_wrong_kind_is_one_line(weights, key, value, says):
+    """A null camera was an AttributeError in every user of the weights (run, closed-loop, export)."""
+    text = json.loads((weights / MANIFEST_NAME).read_text())
+    text[key] = value
+    (weights / MANIFEST_NAME).write_text(json.dumps(text))
+    with pytest.raises(WeightsError, match=re.escape(says)):
+        read_manifest(weights)
+
+
+def test_a_network_without_its_sha256_is_refused(weights):
+    """It loaded and drove with no integrity check of its file."""
+    m = read_manifest(weights)
+    del m["networks"]["turn_left"]["sha256"]
+    write_manifest(weights, m)
+    with pytest.raises(WeightsError, match="network 'turn_left' has no sha256 of its file"):
+        read_manifest(weights)
+
+
 def test_corrupt_bytes(weights):
     path = weights / "follow_lane.safetensors"
     data = bytearray(path.read_bytes())

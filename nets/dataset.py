@@ -195,7 +195,8 @@ class DatasetWriter:
     `dataset_meta` is the dataset-level metadata (turn distance, windows, camera, expert,
     recording); the writer adds format_version, behavior, behavior_value, episodes, frames and
     the hash. An existing folder is continued if `resume` and its settings equal `dataset_meta`
-    (else DatasetError), or emptied first if not `resume`.
+    (else DatasetError), or, if not `resume`, emptied when the first episode is appended (a
+    recording stopped before its first episode leaves the folder's earlier dataset as it was).
     """
 
     def __init__(self, root: str | Path, behavior: Any, dataset_meta: Mapping[str, Any] | None = None,
@@ -206,6 +207,7 @@ class DatasetWriter:
         self.settings = json.loads(json.dumps(dict(dataset_meta or {}), allow_nan=False))  # plain JSON types
         self.episodes: list[dict[str, Any]] = []
         self._dirty = False
+        self._replace = False  # the folder's earlier dataset is still to be removed (see append)
         meta_path = self.path / META_NAME
         if resume and meta_path.exists():
             old = read_meta(self.path)
@@ -215,10 +217,11 @@ class DatasetWriter:
                 raise DatasetError(f"{meta_path}: recorded with other settings ({', '.join(diff)}); "
                                    "record into a new folder or without resuming")
             self.episodes = list(old["episodes"])
-        else:
-            for old_file in list(self.path.glob("ep_*.npz")) + [meta_path]:
-                old_file.unlink(missing_ok=True)
-        self._write_meta()
+            self._write_meta()
+        else:  # emptied when the first episode comes: a recording stopped before it keeps the old data
+            self._replace = True
+            if not meta_path.exists():
+                self._write_meta()
 
     @property
     def frames(self) -> int:
@@ -233,6 +236,10 @@ class DatasetWriter:
         file = EPISODE_PATTERN.format(len(self.episodes))
         target = self.path / file
         n = check_arrays(arrays, str(target))
+        if self._replace:
+            for old_file in list(self.path.glob("ep_*.npz")) + [self.path / META_NAME]:
+                old_file.unlink(missing_ok=True)
+            self._replace = False
         if n == 0:
             raise DatasetError(f"{target}: an episode needs at least one frame")
         known = {k: arrays[k] for k in list(ARRAYS) + list(OPTIONAL_ARRAYS) if k in arrays}

@@ -192,3 +192,17 @@ def test_to_net_input_is_an_area_average():
     assert np.abs(small - mean).max() <= 0.5 + 1e-9
     with pytest.raises(ValueError):
         to_net_input(frame.astype(np.float32))
+
+
+def test_a_new_recording_replaces_the_old_dataset_only_when_its_first_episode_comes(tmp_path):
+    """Recording again into a dataset emptied the folder at once: a Ctrl-C in the first seconds
+    lost the earlier dataset (about 4 minutes of `make data`) for nothing."""
+    folder = _write(tmp_path)
+    old = load_dataset(folder)
+    writer = DatasetWriter(tmp_path, "turn_left", {"note": "new"})
+    again = load_dataset(folder)  # stopped before its first episode: the old dataset, whole
+    assert len(again) == len(old) == 8
+    writer.append(_episode(4, seed=9))
+    new = load_dataset(folder)
+    assert len(new) == 4 and new.meta.get("note") == "new" and sorted(p.name for p in folder.glob("ep_*")) == \
+        ["ep_00000.npz"]

@@ -222,7 +222,8 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
         epilog=f"Sources are random layouts (seeds < {HOLDOUT_SEED_BASE}; seeds >= {HOLDOUT_SEED_BASE} are "
                "held out for evaluation and never recorded) and the shipped layouts "
                f"{', '.join(SHIPPED_SOURCES)}. Same arguments, same bytes, whatever --workers. "
-               "Existing behaviour folders in --out are replaced when their first new episode is written (a recording stopped before it leaves them as they were).")
+               "Existing behaviour folders in --out are replaced when their first new episode is written "
+               "(a recording stopped before it leaves them as they were).")
     ap.add_argument("--regime", default="robust", metavar="NAME|FILE",
                     help="the operating regime: a preset of bench/drive/regimes.yaml (robust, paper) or a YAML file "
                          "with one regime (default: %(default)s)")

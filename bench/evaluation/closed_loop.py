@@ -98,6 +98,14 @@ def _candidate_windows(route, behavior: Behavior, turn_distance: float, stop_dis
     return out
 
 
+def trained_regime(manifest: dict, weights: str | Path):
+    """The regime the weights were trained in (their manifest's), else the robust preset."""
+    from bench.drive.regime import Regime, load_regime
+
+    recorded = manifest.get("regime")
+    return Regime.from_dict(recorded, f"{weights}/manifest.json") if recorded else load_regime("robust")
+
+
 def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margin: float = 0.3,
                min_follow_lane: float = 1.5, progress: bool = True,
                behaviors: tuple[Behavior, ...] = NETWORKS) -> list[Trial]:
@@ -105,7 +113,8 @@ def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margi
     from bench.drive.config import RunConfig
     from bench.drive.loop import DriveConfig, drive
     from bench.nodes.ecu_link import InProcessEcu
-    from bench.drive.expert import ExpertConfig, ExpertDriver
+    from bench.drive.expert import ExpertDriver, expert_config
+    from bench.ecu.logic import EcuConfig
     from bench.drive.metrics import EventKind, read_time_series
     from bench.drive.plant_setup import bench_plant_config
     from bench.plant.simulator import Plant
@@ -121,7 +130,11 @@ def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margi
     camera = CameraConfig(backend=str(manifest.get("camera", {}).get("backend", "homography")))
     networks = BehaviorNetworks.load(weights, camera=camera_settings(camera))
     turn_distance = float(manifest["turn_distance"])
-    expert_cfg = ExpertConfig(turn_distance=turn_distance)
+    # The networks are checked in the regime they were trained in (the manifest's; weights from before
+    # regimes: the robust preset, the bench's data of then): its expert, grip and ECU limits.
+    regime = trained_regime(manifest, weights)
+    expert_cfg = expert_config(regime, turn_distance)
+    ecu_config = EcuConfig.from_dbc(Codec(), limits=regime.actuator_limits())
     rng = random.Random(seed)
     codec = Codec()
     results: list[Trial] = []
@@ -148,10 +161,11 @@ def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margi
                 continue
             window = rng.choice(windows)
             pilot = HandoverPilot(ExpertDriver(run.route, expert_cfg), networks, behavior, window)
-            plant_cfg = bench_plant_config(seed=done, camera=camera)
+            plant_cfg = bench_plant_config(seed=done, camera=camera, grip=regime.grip)
             with Plant(run.layout, plant_cfg) as plant:
                 result = drive(plant, run.route, pilot, RoadSurface(run.layout), Path(config.out) / "series.csv",
-                               InProcessEcu(codec), DriveConfig(time_limit=60.0), frame_sink=pilot.on_frame)
+                               InProcessEcu(codec, ecu_config), DriveConfig(time_limit=60.0),
+                               frame_sink=pilot.on_frame)
             end = window.s_end + margin
             bad = [e for e in result.events if window.s_start <= e.s <= end and e.kind in
                    (EventKind.LANE_DEPARTURE, EventKind.LEFT_ROAD, EventKind.COLLISION, EventKind.OFF_ROUTE)]
@@ -212,6 +226,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench closed-loop
         print(f"{ap.prog}: error: {problem}", file=sys.stderr)
         return 2
     behaviors = tuple(b for b in NETWORKS if b.name in names)
+    regime = trained_regime(read_manifest(args.weights), args.weights)
+    print(f"regime   {regime.name} (the weights' own): Follow Lane {regime.cruise_speed:g} m/s, turns "
+          f"{regime.turn_speed:g}, crossings {regime.cross_speed:g}; ECU {regime.ecu_max_accel:g} / "
+          f"{regime.ecu_max_decel:g} m/s^2; grip {regime.grip:g}", flush=True)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)

@@ -72,3 +72,13 @@ def test_cli_names_an_out_that_is_a_file(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stderr.strip().splitlines() == [
         f"python -m bench closed-loop: error: --out: cannot write to {afile}: File exists"], proc.stderr
+
+
+def test_the_closed_loop_checks_the_networks_in_their_own_regime():
+    """The paper weights were checked with the robust expert (cruise 2.0, not 2.3), without a word."""
+    from bench.evaluation.closed_loop import trained_regime
+    from nets.weights import read_manifest
+
+    assert trained_regime(read_manifest("nets/weights/paper"), "nets/weights/paper").cruise_speed == 2.3
+    assert trained_regime(read_manifest("nets/weights/robust"), "nets/weights/robust").name == "robust"
+    assert trained_regime({"regime": None}, "old").name == "robust"  # weights from before regimes

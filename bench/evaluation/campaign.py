@@ -530,10 +530,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
 
     try:
         if args.ecu != EcuKind.INPROCESS.value:  # the bus every run opens: one line here, not an error per run
-            from bench.bus.selection import probe_bus, refuse_in_process_bus
-            from bench.drive.run import run_bus_config
+            from bench.bus.selection import new_run_id, probe_bus, refuse_in_process_bus, resolve_bus_config
 
-            bus = run_bus_config(build_config(None, ecu=args.ecu))
+            bus = resolve_bus_config(run_id=new_run_id())  # each run's: python-can's config, a fresh run id
             refuse_in_process_bus(bus, "the campaign's runs talk to an emulator and a capture in other processes")
             probe_bus(bus)
         check_writable(args.out)  # before any worker starts

@@ -56,7 +56,7 @@ import numpy as np
 import pybullet as p
 
 from selector.config_checks import ConfigError, check_numbers, finite_number
-from track_tiles.layout import Layout
+from track_tiles.layout import Layout, LayoutError
 from track_tiles.render import DEFAULT_CACHE, ground_texture
 from track_tiles.spec import DEFAULT_SPEC, TrackSpec
 from vehicle_urdf.car_spec import DEFAULT_CAR, URDF_PATH, WHEELS, CarSpec
@@ -530,10 +530,14 @@ def main(argv: list[str] | None = None) -> int:
         finite_number("--speed", args.speed, "[-10, 10] m/s")
         finite_number("--steer", args.steer, "[-90, 90] deg")
         finite_number("--seconds", args.seconds, "(0, 3600] s")
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        if args.frame is not None and Path(args.frame).suffix.lower() not in (".png", ".jpg", ".jpeg"):
+            raise ConfigError(f"--frame {args.frame}: give a .png (or .jpg) file")
+        if args.gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ConfigError("--gui: PyBullet's window needs a display, and DISPLAY is not set")
+        layout = load_layout(args.layout)
+    except (ConfigError, LayoutError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
-    layout = load_layout(args.layout)
     route = next(iter(layout.routes.values()), None)
     x, y, yaw = route_pose_world(layout, route.start, DEFAULT_SPEC.lane_centre_offset) if route else (0.5, 0.5, 0.0)
     config = PlantConfig(gui=args.gui, camera=CameraConfig(backend=args.backend))
@@ -549,8 +553,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{layout.name}: {state.t:.2f} s simulated in {wall:.3f} s; final state {state}")
         if args.frame:
             out = Path(args.frame)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(out), cv2.cvtColor(plant.camera_image(), cv2.COLOR_RGB2BGR))
+            try:
+                out.parent.mkdir(parents=True, exist_ok=True)
+                written = cv2.imwrite(str(out), cv2.cvtColor(plant.camera_image(), cv2.COLOR_RGB2BGR))
+            except OSError as exc:
+                written, why = False, exc.strerror or str(exc)
+            else:
+                why = "OpenCV could not write it"
+            if not written:  # imwrite says False, not an error: "wrote" was printed for no file
+                print(f"error: --frame {out}: {why}", file=sys.stderr)
+                return 2
             print(f"wrote {out}")
     return 0
 

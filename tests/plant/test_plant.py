@@ -501,3 +501,21 @@ def test_pybullets_ground_is_textured_for_pybullets_renderers_only(tmp_path):
             video.close()
     with Plant(LOOP, PlantConfig()) as tiny:
         assert tiny._ground_tex is not None
+
+
+def test_the_simulators_command_line_refuses_what_it_cannot_do_in_one_line(tmp_path, capsys, monkeypatch):
+    """An unknown layout, a frame OpenCV cannot write (an extension it lacks, a folder it cannot
+    make) and --gui without a display were tracebacks, or "wrote" for no file."""
+    from bench.plant.simulator import main
+
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    for args, says in ((["--layout", "nope"], "no such layout"), (["--frame", str(tmp_path / "x.xyz")], ".png"),
+                       (["--frame", str(afile / "x.png")], f"--frame {afile / 'x.png'}: "),
+                       (["--gui"], "needs a display")):
+        assert main([*args, "--seconds", "0.05"]) == 2, args
+        err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+        assert len(err) == 1 and err[0].startswith("error: ") and says in err[0], (args, err)
+    assert main(["--seconds", "0.05", "--frame", str(tmp_path / "f.png")]) == 0 and (tmp_path / "f.png").is_file()

@@ -100,6 +100,20 @@ def wait_for_pids(proc: subprocess.Popen, timeout: float = 90) -> tuple[int | No
     raise AssertionError(f"the run ended before it started its processes: {proc.stderr.read()}")
 
 
+def ctrl_c_while_driving(proc: subprocess.Popen, series: Path, presses: int = 1) -> str:
+    """Once the run's `series` has 50 rows, SIGINT to its process group `presses` times 5 ms apart
+    (a terminal's Ctrl-C); the run's stderr once it ended (killed if it does not within 60 s)."""
+    try:
+        wait_rows(series, 50, timeout=120)
+        for _ in range(presses):
+            os.killpg(proc.pid, signal.SIGINT)
+            time.sleep(0.005)
+        return finish(proc, timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
 def wait_rows(path: Path, rows: int, timeout: float = 60) -> None:
     """Until the run's series.csv has `rows` rows: it is driving."""
     deadline = time.monotonic() + timeout
@@ -397,13 +411,7 @@ def test_ctrl_c_during_the_second_strategy_reports_both(tmp_path):
     """The report is written over the strategies that ran: the finished one and the interrupted one."""
     out = tmp_path / "run"
     proc = bench_run("--strategy", "basic,interpolation", "--out", str(out))
-    try:
-        wait_rows(out / "interpolation" / "series.csv", 50, timeout=120)
-        os.killpg(proc.pid, signal.SIGINT)
-        stdout, stderr = finish(proc, timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    stderr = ctrl_c_while_driving(proc, out / "interpolation" / "series.csv")
     assert proc.returncode == 130, stderr
     lines = our_lines(stderr)
     assert len(lines) == 1 and lines[0].startswith("interrupted at t=") and "report.html" in lines[0], lines
@@ -485,15 +493,7 @@ def test_ctrl_c_pressed_repeatedly_keeps_the_run_and_its_report(tmp_path):
     repeatedly): summary, events and report are written, and the line says what ran."""
     out = tmp_path / "run"
     proc = bench_run("--strategy", "basic", "--out", str(out), "--figures", "none")
-    try:
-        wait_rows(out / "basic" / "series.csv", 50, timeout=120)
-        for _ in range(3):
-            os.killpg(proc.pid, signal.SIGINT)
-            time.sleep(0.005)
-        _, stderr = finish(proc, timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    stderr = ctrl_c_while_driving(proc, out / "basic" / "series.csv", presses=3)
     assert proc.returncode == 130, stderr
     lines = our_lines(stderr)
     assert len(lines) == 1 and lines[0].startswith("interrupted at t=") and "report.html" in lines[0], lines

@@ -36,6 +36,7 @@ from selector.selector_config import CoefficientMode, Strategy
 from track_tiles.render import PX_PER_M_RANGE
 
 from bench.bus.capture import OnCaptureLoss
+from bench.bus.selection import BusConfig, new_run_id, resolve_bus_config
 from bench.nodes.faults import FaultConfig
 from bench.nodes.route_link import parse_route_requests
 from .regime import Regime, load_regime
@@ -354,3 +355,13 @@ def _not_zero(key: str, value: Any, where: str) -> None:
         leave = "leave it out" if where == "command line" else "null or leave it out"
         default = "the weights' value, else the regime's" if key == "turn_distance" else "the regime's value"
         raise ConfigError(f"{where}: {name} must be > 0 ({leave} for {default})")
+
+
+def run_bus_config(config: RunConfig) -> BusConfig:
+    """The bus of a run: python-can's configuration (`-i/--interface`, `-c/--channel`,
+    `--bus-kwargs`, CAN_INTERFACE/CAN_CHANNEL/CAN_CONFIG, ~/can.conf), else vcan0, else the
+    host-local bus of `run_id`. With our emulator a fresh run id per run (parallel runs never hear
+    each other); an external ECU is already there: `run_id` or SELECTOR_BENCH_RUN_ID (default
+    "default": where `python -m bench emulator` started alone listens)."""
+    run_id = config.run_id or (None if config.ecu is EcuKind.EXTERNAL else new_run_id())
+    return resolve_bus_config(config.interface or None, config.channel or None, run_id=run_id, **config.bus_kwargs)

@@ -35,11 +35,11 @@ from can_dbc.codec import Codec
 
 from bench.ecu.emulator import DONE_PREFIX as EMULATOR_DONE, READY_PREFIX as EMULATOR_READY, limit_cli_args
 from bench.ecu.logic import EcuConfig
-from bench.bus.selection import BusConfig, new_run_id, open_bus, resolve_bus_config
+from bench.bus.selection import open_bus
 from bench.bus.capture import CaptureWatch, start_capture
 from bench.bus.child import ChildProcess
 from selector.config_checks import ConfigError
-from .config import Clock, EcuKind, Figures, PilotKind, RunConfig
+from .config import Clock, EcuKind, Figures, PilotKind, RunConfig, run_bus_config
 from bench.nodes.cycle_timing import not_applicable
 from bench.nodes.ecu_link import CanEcu, InProcessEcu, RealTimeCanEcu
 from bench.nodes.rt_shield import RealTimeShield
@@ -424,16 +424,6 @@ def timing_line(timing: dict) -> str:
     if timing.get("run_delay_ms"):
         text += f", unscheduled {timing['run_delay_ms']['total']:.1f} ms"
     return text + ("" if timing["contract_kept"] else "; the bench BROKE its timing contract")
-
-
-def run_bus_config(config: RunConfig) -> BusConfig:
-    """The bus of a run: python-can's configuration (`-i/--interface`, `-c/--channel`,
-    `--bus-kwargs`, CAN_INTERFACE/CAN_CHANNEL/CAN_CONFIG, ~/can.conf), else vcan0, else the
-    host-local bus of `run_id`. With our emulator a fresh run id per run (parallel runs never hear
-    each other); an external ECU is already there: `run_id` or SELECTOR_BENCH_RUN_ID (default
-    "default": where `python -m bench emulator` started alone listens)."""
-    run_id = config.run_id or (None if config.ecu is EcuKind.EXTERNAL else new_run_id())
-    return resolve_bus_config(config.interface or None, config.channel or None, run_id=run_id, **config.bus_kwargs)
 
 
 def _with_video(sink, video: RunVideo, pilot: Pilot):

@@ -530,9 +530,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m bench eval") 
 
     try:
         if args.ecu != EcuKind.INPROCESS.value:  # the bus every run opens: one line here, not an error per run
-            from bench.bus.selection import new_run_id, probe_bus, refuse_in_process_bus, resolve_bus_config
+            from bench.bus.selection import probe_bus, refuse_in_process_bus
+            from bench.drive.config import run_bus_config
 
-            bus = resolve_bus_config(run_id=new_run_id())  # each run's: python-can's config, a fresh run id
+            bus = run_bus_config(RunConfig(**base))  # as each run resolves it (a fresh run id each)
             refuse_in_process_bus(bus, "the campaign's runs talk to an emulator and a capture in other processes")
             probe_bus(bus)
         check_writable(args.out)  # before any worker starts

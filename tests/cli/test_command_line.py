@@ -13,7 +13,7 @@ import pytest
 from bench.bus.selection import BusConfig
 from bench.cli.main import build_parser, main, run_configs
 from bench.drive.config import EcuKind
-from bench.drive.run import run_bus_config
+from bench.drive.config import run_bus_config
 
 REPO = Path(__file__).resolve().parents[2]
 PYBULLET_BANNER = "pybullet build time"  # PyBullet's C stdio line at import, not ours

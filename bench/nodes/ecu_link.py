@@ -243,6 +243,10 @@ class CanEcu:
         self._reply_id = codec.frame_id(dbc.ActuatorCommand.NAME)
         self._inbox: list[can.Message] = []
         self._answered = False  # an ActuatorCommand has come back (see `actuate`)
+        # The ECU started for this run listens before the drive starts (its ready line) with fresh
+        # checks: it takes the first VehicleState, however late it answers; a hello repeat would
+        # make it tick twice in cycle 0 and the run depend on the machine's load.
+        self._hello = not ecu_starts_with_run
 
     def arm(self) -> None:
         self._arm = True  # sent with the next cycle's frames
@@ -314,7 +318,7 @@ class CanEcu:
         deadline = now + self.timeout_s
         # While no answer comes, repeat this cycle's VehicleState (a new counter, the same Cycle)
         # every HELLO_REPEAT_S; in lockstep nothing else would ever come:
-        # - until the ECU has answered once: an ECU that has been running since an earlier run
+        # - until an ECU that did not start with this run has answered once: one running since an earlier run
         #   resynchronises its E2E check on our first frame (a counter jump, rejected) and answers
         #   the next one; without this every run after the first against a long-running ECU lost
         #   it at cycle 0;
@@ -322,7 +326,7 @@ class CanEcu:
         #   out-of-sequence frame under 0x120 has resynchronised our counter check on it, the ECU's
         #   own answer is a jump to it and is rejected too; its answer to the repeat is in sequence
         #   again (at the cost of one more ECU tick, one more step of its ramps, in this cycle).
-        resend_at = now + self.HELLO_REPEAT_S if not self._answered else math.inf
+        resend_at = now + self.HELLO_REPEAT_S if self._hello and not self._answered else math.inf
         while True:
             now = time.monotonic()
             left = deadline - now

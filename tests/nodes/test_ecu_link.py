@@ -188,6 +188,34 @@ def test_a_long_running_ecu_is_answered_from_the_first_cycle():
     assert link.bench_rejects() == {**{r.name: 0 for r in RejectReason}, "WRONG_SEQUENCE": 2}
 
 
+class SlowFirstAnswerBus(LoopbackBus):
+    """The ECU's first answer comes `delay_s` late (an emulator busy with its first frames)."""
+
+    def __init__(self, delay_s: float):
+        super().__init__()
+        self.delay_s, self._due = delay_s, None
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self._due is None and self.queue:
+            self._due = time.monotonic() + self.delay_s
+        if self._due is not None and time.monotonic() < self._due:
+            time.sleep(min(timeout or 0.0, 0.002))
+            return None
+        return super().recv(timeout)
+
+
+@pytest.mark.parametrize("own_ecu, vehicle_states", [(True, 1), (False, 3)])
+def test_only_an_ecu_from_before_the_run_is_asked_again_for_a_late_first_answer(own_ecu, vehicle_states):
+    """The run's own ECU took the first VehicleState (it was ready): one frame, one ECU tick, however
+    late it answers, so a loaded machine cannot change the run; an ECU from before the run may
+    have rejected it (a counter jump) and gets the hello repeats."""
+    bus = SlowFirstAnswerBus(delay_s=2.5 * CanEcu.HELLO_REPEAT_S)
+    link = CanEcu(bus, CODEC, timeout_s=1.0, ecu_starts_with_run=own_ecu)
+    link.actuate(0, _still(0), GO)
+    sent = [m for m in bus.sent if m.arbitration_id == CODEC.frame_id(dbc.VehicleState.NAME)]
+    assert len(sent) == vehicle_states
+
+
 @pytest.mark.parametrize("garbage", [
     can.Message(arbitration_id=0x120, is_extended_id=True, data=bytes(8)),  # another identifier space
     can.Message(arbitration_id=0x120, is_error_frame=True),

@@ -50,10 +50,14 @@ def _toward(current: float, target: float, up: float, down: float) -> float:
 
 def low_level_step(cmd: DriveCommand, prev: LowLevelState, limits: ActuatorLimits,
                    dt: float) -> tuple[ActuatorInput, LowLevelState]:
+    """One tick towards `cmd` from `prev`, never outside the limits: `prev` is clipped to the car's
+    range first (the ECU starts its ramps from the measured speed and steering angle, which the DBC
+    allows beyond the car's 3.0 m/s and 0.52 rad)."""
     speed = min(max(cmd.target_speed, 0.0), limits.max_speed)
-    wheel = _toward(prev.wheel_speed, speed, limits.max_accel * dt, limits.max_decel * dt)
+    start = min(max(prev.wheel_speed, 0.0), limits.max_speed)
+    wheel = _toward(start, speed, limits.max_accel * dt, limits.max_decel * dt)
     steer = min(max(cmd.steering_angle, -limits.max_steer), limits.max_steer)
     rate = limits.max_steer_rate * dt
-    steer = _toward(prev.steering_angle, steer, rate, rate)
+    steer = _toward(min(max(prev.steering_angle, -limits.max_steer), limits.max_steer), steer, rate, rate)
     state = LowLevelState(wheel, steer)
     return ActuatorInput(wheel_speed=wheel, steering_angle=steer), state

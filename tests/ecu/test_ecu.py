@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import dataclasses
 import random
 
 import can
@@ -85,6 +86,31 @@ def test_acceleration_and_steering_rate_limits():
     for a, b in zip(steer, steer[1:]):
         assert abs(b - a) <= limits.max_steer_rate * TICK + 1e-4
     assert steer[-1] == pytest.approx(0.2, abs=1e-4)
+
+
+@pytest.mark.parametrize("speed, steer", [(4.0, 0.8), (4.0, -0.8), (3.5, 0.6), (-4.0, -0.55)])
+def test_ramps_from_a_measured_state_beyond_the_cars_range_stay_within_the_limits(speed, steer):
+    """The DBC lets VehicleState carry 4 m/s and 0.8 rad, beyond the car's 3.0 m/s and 0.52 rad:
+    the ECU became ACTIVE with its ramps started there, sent 3.97 m/s, and for 0.8 rad raised
+    EncodeError (0.74 rad is outside ActuatorCommand's +-0.6), which ended the emulator."""
+    rig = Rig()
+    limits = rig.ecu.config.limits
+    measured = dataclasses.replace(still(), speed=speed, steering_angle=steer)
+    out = []
+    for cycle in range(40):  # INIT -> ACTIVE, then silence -> SAFE_STOP, then re-armed
+        drive = cycle < 12 or cycle >= 30
+        if drive and cycle % 2 == 0:
+            rig.ecu.receive(rig.nodes.drive_command(GO))
+        if cycle == 34:
+            rig.ecu.receive(rig.nodes.ecu_control(arm=True))
+        assert rig.ecu.receive(rig.nodes.vehicle_state(cycle, measured)) == "VehicleState"
+        out += [CODEC.decode(m) for m in rig.ecu.tick()]
+    commands = [d.signals for d in out if d.name == "ActuatorCommand"]
+    assert {c["EcuMode"] for c in commands} == {EcuState.INIT, EcuState.ACTIVE, EcuState.SAFE_STOP}
+    assert commands[-1]["EcuMode"] == EcuState.ACTIVE
+    for c in commands:
+        assert 0.0 <= c["WheelSpeedTarget"] <= limits.max_speed
+        assert abs(c["SteeringServoTarget"]) <= limits.max_steer
 
 
 def test_watchdog_safe_stop_within_n_cycles_and_rearm():

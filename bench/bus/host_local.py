@@ -15,8 +15,8 @@ format, so stock python-can buses on the same group and port interoperate):
     CAN frame;
   - it is pinned to one interface: `lo` if it can carry multicast, else the interface the kernel
     routes multicast through (`eth0` here; interface-local packets still never leave the host);
-  - a frame no CAN bus could carry (e.g. 9 data bytes in a classic frame) is refused by `send()`
-    (as SocketCAN refuses it) and, arriving from another sender, dropped and counted in
+  - a frame no CAN bus could carry (e.g. 9 data bytes in a classic frame, an identifier 256.0) is
+    refused by `send()` (as SocketCAN refuses it) and, arriving from another sender, dropped and counted in
     `.invalid_datagrams` instead of raising out of `recv()` (a listener must not die of one
     bad datagram).
 
@@ -50,6 +50,20 @@ _IP_MULTICAST_ALL = 49  # <linux/in.h>
 _SO_TIMESTAMPNS = 35
 
 log = logging.getLogger(__name__)
+
+_FLAGS = ("is_extended_id", "is_remote_frame", "is_error_frame", "is_fd", "bitrate_switch", "error_state_indicator")
+
+
+def _checked(msg: can.Message) -> can.Message:
+    """`msg` if its fields have a frame's types, else a ValueError: python-can's check takes an
+    identifier or DLC of 256.0 and a flag of "no", which killed the capture ('%X' of a float)."""
+    for name in ("arbitration_id", "dlc"):
+        if type(getattr(msg, name)) is not int:
+            raise ValueError(f"{name} {getattr(msg, name)!r} is not an integer")
+    for name in _FLAGS:
+        if type(getattr(msg, name)) is not bool:
+            raise ValueError(f"{name} {getattr(msg, name)!r} is not a bool")
+    return msg
 
 
 def _iface_flags(name: str) -> int | None:
@@ -244,7 +258,7 @@ class HostLocalUdpMulticastBus(UdpMulticastBus):
                 timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
                 continue
             try:
-                msg = unpack_message(data, replace={"timestamp": timestamp}, check=True)
+                msg = _checked(unpack_message(data, replace={"timestamp": timestamp}, check=True))
             except Exception as exc:
                 # Not a frame a CAN bus could carry (or not python-can's format at all): a real bus
                 # would never deliver it, so neither does this one. Counted, logged once.
@@ -267,7 +281,7 @@ class HostLocalUdpMulticastBus(UdpMulticastBus):
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
         data = pack_message(msg)
         try:  # what every receiver does: refuse here what no receiver would accept
-            unpack_message(data, check=True)
+            _checked(unpack_message(data, check=True))
         except Exception as exc:
             raise can.CanOperationError(f"not a valid CAN frame, not sent: {exc}") from exc
         if timeout != self._tx_timeout:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import can
 import can.util
+import msgpack
 import pytest
 
 from bench.bus.selection import (DEFAULT_SOCKETCAN_CHANNEL, BusUnavailable, PORT_BASE, PORT_SPAN, RUN_ID_ENV, BusConfig,
@@ -422,6 +423,26 @@ def test_host_local_socket_is_bound_to_its_group_and_drops_foreign_datagrams():
         with open_bus(config) as other:
             other.send(_msg(0x100, b"ok"))
         assert [bytes(m.data) for m in _recv_all(bus, 1, 2.0)] == [b"ok"]
+
+
+@pytest.mark.parametrize("field, value", [("arbitration_id", 256.0), ("dlc", 8.0), ("is_extended_id", "no"),
+                                          ("is_remote_frame", 2)])
+def test_a_datagram_whose_fields_are_no_frames_types_is_dropped(field, value):
+    """python-can's check takes an identifier 256.0: the capture died of it ('%X' of a float, exit 1),
+    and the ECU decoded it as a DriveCommand."""
+    config = udp_config()
+    frame = dict(timestamp=1.0, arbitration_id=0x100, is_extended_id=False, is_remote_frame=False,
+                 is_error_frame=False, channel=None, dlc=8, data=bytes(8), is_fd=False, bitrate_switch=False,
+                 error_state_indicator=False)
+    with open_bus(config) as bus:
+        with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as raw:
+            raw.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 1)
+            raw.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_IF, bus._multicast.ifindex)
+            raw.sendto(msgpack.packb({**frame, field: value}, use_bin_type=True), (config.channel, config.port))
+        assert bus.recv(timeout=0.3) is None
+        assert bus.invalid_datagrams == 1
+        with pytest.raises(can.CanOperationError, match="not a valid CAN frame"):
+            bus.send(can.Message(**{**frame, field: value}, check=False))
 
 
 def test_send_refuses_a_frame_no_bus_could_carry():

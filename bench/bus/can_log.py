@@ -101,6 +101,8 @@ def read_log(path: str | Path) -> list[can.Message]:
         raise LogFormatError(f"{path}: no such file")
     if path.suffix.lower() == ".log":
         return read_candump(path)
+    if (problem := _cut_short(path)) is not None:
+        raise LogFormatError(f"{path}: {problem}")
     try:
         with can.LogReader(path) as reader:
             messages = list(reader)
@@ -112,6 +114,37 @@ def read_log(path: str | Path) -> list[can.Message]:
             raise LogFormatError(f"{path}: frame {number} (t={msg.timestamp:.6f} s, ID {msg.arbitration_id:X}): "
                                  f"{problem}")
     return messages
+
+
+def _cut_short(path: Path) -> str | None:
+    """Why an .asc or .blf is cut short (None: it is not, or another format): python-can's readers
+    take what is there without a word, an .asc's torn last line as a frame (`... 00 0` for `... 00 05`)."""
+    suffix = path.suffix.lower()
+    try:
+        with open(path, "rb") as f:
+            if suffix == ".asc":
+                f.seek(max(0, path.stat().st_size - 200))
+                tail = f.read()
+                last = tail.rstrip(b"\r\n").rsplit(b"\n", 1)[-1].strip()
+                if tail and not tail.endswith(b"\n") and last != b"End TriggerBlock":
+                    return (f"the last line has no end of line: the writer stopped in the middle of it (a killed "
+                            f"writer, a full disk): {last[-120:].decode('utf-8', 'replace')!r}")
+            elif suffix == ".blf":
+                head = f.read(_BLF_HEADER_SIZE)
+                if len(head) == _BLF_HEADER_SIZE and head[:4] == b"LOGG":
+                    said = int.from_bytes(head[_BLF_SIZE_AT:_BLF_SIZE_AT + 8], "little")
+                    size = path.stat().st_size
+                    if said != size:
+                        return (f"its header says {said} bytes, the file has {size}: "
+                                + ("cut short (frames are missing)" if size < said else
+                                   "its writer never closed it (killed), the last frames may be lost"))
+    except OSError as exc:
+        return f"cannot read it: {exc.strerror or exc}"
+    return None
+
+
+_BLF_HEADER_SIZE = 72  # the fixed part of a BLF header (python-can's FILE_HEADER_STRUCT); the file size at byte 16
+_BLF_SIZE_AT = 16
 
 
 def frame_problem(msg: can.Message) -> str | None:

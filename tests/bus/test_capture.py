@@ -570,3 +570,26 @@ def test_frames_of_every_kind_a_bus_carries_pass_the_frame_check_and_round_trip_
             m.timestamp = 1.0 + i / 100
             writer.on_message_received(m)
     assert len(read_log(path)) == 4
+
+
+def test_an_asc_with_a_torn_last_line_or_a_blf_cut_short_is_refused(tmp_path):
+    """python-can's readers took both without a word: the torn line `... 00 0` as a frame ending in
+    0x00 (replayed onto the bus, fed to the ECU), the BLF's frames before the cut as the whole log."""
+    sent = frames(300)
+    for i, m in enumerate(sent):
+        m.timestamp = 1.0 + i / 100
+    asc, blf = tmp_path / "whole.asc", tmp_path / "whole.blf"
+    for writer in (can.ASCWriter(asc), can.BLFWriter(blf)):
+        with writer:
+            for m in sent:
+                writer.on_message_received(m)
+    assert len(read_log(asc)) == len(read_log(blf)) == len(sent)
+    torn = tmp_path / "torn.asc"
+    torn.write_text(asc.read_text().split("End TriggerBlock")[0].rstrip("\n")[:-1])
+    with pytest.raises(LogFormatError, match=re.escape(f"{torn}: the last line has no end of line")):
+        read_log(torn)
+    cut = tmp_path / "cut.blf"
+    cut.write_bytes(blf.read_bytes()[:blf.stat().st_size // 2])
+    with pytest.raises(LogFormatError, match=re.escape(f"{cut}: its header says {blf.stat().st_size} bytes, "
+                                                       f"the file has {cut.stat().st_size}: cut short")):
+        read_log(cut)

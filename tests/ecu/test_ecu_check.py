@@ -17,7 +17,7 @@ from bench.ecu import conformance as ecu_check
 from bench.ecu.logic import ActuatorEcu, EcuConfig
 from bench.ecu.conformance import REQUIREMENTS, LoopbackEcu, run_check
 from bench.ecu.defects import DEFECTS, make_ecu
-from can_dbc.codec import Codec, RejectReason
+from can_dbc.codec import Codec, FrameRejected, RejectReason
 from can_dbc.e2e import E2EStatus
 
 CODEC = Codec()
@@ -61,6 +61,44 @@ def test_emulator_logic_passes_every_requirement():
 def test_each_defect_fails_exactly_its_requirement(defect):
     report = run_check(_loopback(defect), CODEC)
     assert _failed(report) == [EXPECTED_FAIL[defect]], report.format()
+
+
+class _ClockFromAnyVehicleStateEcu(ActuatorEcu):
+    """Issue 12.1 back: the lockstep clock taken from a VehicleState before its E2E check."""
+
+    def receive(self, msg: can.Message, now: float | None = None) -> str | None:
+        if msg.arbitration_id == CODEC.frame_id("VehicleState") and not msg.is_extended_id:
+            try:
+                self._advance_clock(int(CODEC.decode(msg).signals["Cycle"]))
+            except FrameRejected:
+                pass
+        return super().receive(msg, now)
+
+
+class _ArmsWithoutFreshCommandsEcu(ActuatorEcu):
+    """Leaves SAFE_STOP on a re-arm request alone, with no valid DriveCommand for seconds."""
+
+    def _drive_fresh(self, now: float) -> bool:
+        return self._arm_requested or super()._drive_fresh(now)
+
+
+class _ArmsOnRejectedEcuControlEcu(ActuatorEcu):
+    """Takes ArmRequest from an EcuControl that failed its checks (CRC, data ID, repeated counter)."""
+
+    def receive(self, msg: can.Message, now: float | None = None) -> str | None:
+        name = super().receive(msg, now)
+        if name is None and msg.arbitration_id == CODEC.frame_id("EcuControl") and len(msg.data) == 8:
+            self._arm_requested = bool(msg.data[1] & 0x10)
+        return name
+
+
+@pytest.mark.parametrize("ecu_class, requirement", [(_ClockFromAnyVehicleStateEcu, "R3"),
+                                                    (_ArmsWithoutFreshCommandsEcu, "R8"),
+                                                    (_ArmsOnRejectedEcuControlEcu, "R8")])
+def test_a_rejected_vehicle_state_or_re_arm_that_changes_the_ecu_fails_its_requirement(ecu_class, requirement):
+    """The suite sent bad DriveCommands only: each of these ECUs passed all twelve requirements."""
+    report = run_check(LoopbackEcu(ecu_class(CODEC, EcuConfig.from_dbc(CODEC))), CODEC)
+    assert _failed(report) == [requirement], report.format()
 
 
 def test_an_ecu_that_ran_before_is_checked_the_same():

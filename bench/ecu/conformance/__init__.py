@@ -11,20 +11,21 @@ with its time, and then judges the recording requirement by requirement:
 | id | requirement |
 | --- | --- |
 | R1 | answers every VehicleState with an ActuatorCommand within its cycle, holds still without commands, follows valid DriveCommands |
-| R2..R7 | rejects a bad CRC or wrong data ID / a repeated counter / a counter jump / a wrong DLC / out-of-range values / unknown identifiers; none of them moves the car, each is counted under its reason in EcuStatus |
-| R8 | SAFE_STOP within WatchdogCycles DriveCommand cycles of silence, braking to standstill with the wheels straight, WATCHDOG reported; stays there on valid commands alone, ACTIVE again after a re-arm |
+| R2..R7 | rejects a bad CRC or wrong data ID / a repeated counter (a DriveCommand's; a VehicleState's with its Cycle 100 ahead) / a counter jump / a wrong DLC / out-of-range values / unknown identifiers; none of them moves the car, each is counted under its reason in EcuStatus |
+| R8 | SAFE_STOP within WatchdogCycles DriveCommand cycles of silence, braking to standstill with the wheels straight, WATCHDOG reported; stays there on a re-arm without commands and on valid commands with re-arm requests that fail a check (bad CRC, another data ID, a repeated counter), ACTIVE again after a valid re-arm |
 | R9 | acceleration, braking and steering-rate limits and the car's speed and steering range |
 | R10 | EcuStatus every 100 ms, E2E-protected, EcuState as ActuatorCommand.EcuMode, reject counts round-robin over all reasons and never decreasing |
 | R11 | ignores the frames the DBC addresses to other nodes (RouteRequest, RouteStatus: command centre and pilot): the car unaffected, no reject counted |
 | R12 | counts frames under its own identifiers (ActuatorCommand, EcuStatus) from another node as ID_CONFLICT; the car unaffected |
 
 The script: idle (VehicleState only), valid commands (0.6 m/s, 0.1 rad) until the ECU is ACTIVE and
-holds them (re-arming it if it starts in SAFE_STOP or FAULT), one bad DriveCommand at a time on the
+holds them (re-arming it if it starts in SAFE_STOP or FAULT), one bad DriveCommand (or VehicleState) at a time on the
 plant cycles between two valid ones (each carrying a very different command, 0 m/s and -0.5 rad, so
 that using it would show at once; then an ActuatorCommand and an EcuStatus as another node would
 send them under the ECU's identifiers), a quiet round of EcuStatus, the other nodes' route frames
-beside valid commands, another quiet round, silence for the watchdog, valid commands without and
-then with a re-arm, and two steps beyond the car's range (4.0 m/s, 0.6 rad; 0.2 m/s, -0.6 rad) for the limits.
+beside valid commands, another quiet round, silence for the watchdog (with one valid re-arm request),
+valid commands with rejected re-arm requests, then with a valid one, and two steps beyond the car's
+range (4.0 m/s, 0.6 rad; 0.2 m/s, -0.6 rad) for the limits.
 Every number comes from the DBC (cycle times, WatchdogCycles, E2EMaxDeltaCounter, ranges, data
 IDs) or from the ECU's limits (`bench.ecu.logic.EcuConfig` / `bench.ecu.low_level.ActuatorLimits`).
 

@@ -54,7 +54,7 @@ def r8(j: Judge) -> Result:
         for a in stopping:
             v, st = _targets(a)
             if a.frame.ecu_mode is not EcuState.SAFE_STOP:
-                problems.append(f"left SAFE_STOP without a re-arm ({a.describe()})")
+                problems.append(f"left SAFE_STOP without valid commands and a re-arm ({a.describe()})")
                 ev.append(a)
                 break
             if prev is not None and (v > prev[0] + s.speed_lsb * 1.1 or abs(st) > abs(prev[1]) + s.steer_lsb * 1.1):
@@ -91,7 +91,7 @@ def r8(j: Judge) -> Result:
         resumed = j.between(j.acts, "resume", "arm")
         early = [a for a in resumed if a.frame.ecu_mode is not EcuState.SAFE_STOP or not j.near(a, (0.0, 0.0))]
         if early:
-            problems.append(f"left SAFE_STOP on valid DriveCommands without a re-arm ({early[0].describe()})")
+            problems.append(f"left SAFE_STOP on valid DriveCommands without a valid re-arm ({early[0].describe()})")
             ev.append(early[0])
         else:
             bits.append(f"held on {len(resumed)} cycles of valid commands")

@@ -63,6 +63,14 @@ def bad_frames(s: Session) -> list[tuple[str, str, BadFrames]]:
         c = s.last_drive_counter if s.last_drive_counter is not None else 0
         return [(bad.encode(codec, c), f"DriveCommand {want} repeating the last counter {c}")]
 
+    def repeated_state():
+        """A VehicleState repeating the last one's counter, its Cycle 100 ahead: an ECU that takes its
+        lockstep clock from it before the E2E check is in SAFE_STOP at its next tick (watchdog)."""
+        c = (s.counters[dbc.VehicleState.NAME].value - 1) % COUNTER_MODULUS
+        cycle = (s.n + 100) % dbc.CYCLE_MODULUS
+        frame = dbc.VehicleState(cycle=cycle, speed=0.0, yaw_rate=0.0, measured_steering_angle=BAD[1])
+        return [(frame.encode(codec, c), f"VehicleState cycle {cycle} repeating the last counter {c}")]
+
     def jump():
         last = s.last_drive_counter if s.last_drive_counter is not None else 0
         c = (last + max_delta + 3) % COUNTER_MODULUS
@@ -119,6 +127,7 @@ def bad_frames(s: Session) -> list[tuple[str, str, BadFrames]]:
         ("R2", "bad CRC", corrupted),
         ("R2", "wrong data ID", wrong_data_id),
         ("R3", "repeated counter", repeated),
+        ("R3", "repeated VehicleState counter", repeated_state),
         ("R4", "counter jump", jump),
         ("R5", "DLC 7", dlc(7)),
         ("R5", "DLC 0", dlc(0)),
@@ -146,6 +155,24 @@ def foreign_frames(s: Session) -> list[tuple[can.Message, str]]:
     return [(request, "RouteRequest (COMMAND_CENTRE -> PILOT)"), (status, "RouteStatus (PILOT -> COMMAND_CENTRE)")]
 
 
+def rejected_arms(s: Session) -> list[tuple[can.Message, str]]:
+    """EcuControl ArmRequest=ARM frames that fail a check: a bad CRC, another message's data ID, the
+    last counter repeated. None of them may re-arm the ECU (R8)."""
+    codec, name = s.codec, dbc.EcuControl.NAME
+    clock_mode = dbc.ClockMode.LOCKSTEP if s.clock == "lockstep" else dbc.ClockMode.REALTIME
+    arm = dbc.EcuControl(arm_request=dbc.ArmRequest.ARM, clock_mode=clock_mode)
+    counter = s.counters[name].value
+    corrupted = bytearray(arm.encode(codec, counter).data)
+    corrupted[2] ^= 0x01  # an unused bit, after the CRC
+    other = codec.data_id(dbc.DriveCommand.NAME)
+    return [(s.altered(arm.encode(codec, counter), corrupted),
+             "EcuControl ARM with bit 0 of byte 2 flipped after the CRC"),
+            (codec.encode_raw(name, arm.to_raw(codec), counter, data_id=other),
+             f"EcuControl ARM, CRC over DriveCommand's data ID 0x{other:04X}"),
+            (arm.encode(codec, (counter - 1) % COUNTER_MODULUS),
+             f"EcuControl ARM repeating the last counter {(counter - 1) % COUNTER_MODULUS}")]
+
+
 def run_script(s: Session) -> None:
     """The scripted sequence; marks and injections go into the session for the judge."""
     status_cycles = round(s.codec.cycle_time_s(dbc.EcuStatus.NAME) / s.tick)
@@ -167,6 +194,10 @@ def run_script(s: Session) -> None:
         s.hold_until(CRUISE, lambda: s.at(CRUISE), 5 * s.drive_every, steady=2 * s.drive_every)
         s.mark("injections")
         for req, label, make in bad_frames(s):
+            for i in range(3 * status_cycles):  # one bad frame's failure is not every later one's
+                if s.mode() not in (EcuState.SAFE_STOP, EcuState.FAULT):
+                    break
+                s.cycle(CRUISE, arm=i % status_cycles == 0)
             s.hold_until(CRUISE, lambda: s.at(CRUISE), 40, steady=2 * s.drive_every)
             s.align(CRUISE, odd=True)
             sent = s.cycle(CRUISE, extra=make())
@@ -194,9 +225,12 @@ def run_script(s: Session) -> None:
         brake = ramp_cycles(s, s.target(CRUISE), (0.0, 0.0))
         s.hold_until(None, lambda: s.mode() is EcuState.SAFE_STOP and s.at((0.0, 0.0), active=False),
                      wd + 2 * brake + 20, steady=5)
+        s.cycle(None, arm=True)  # a valid re-arm without valid commands: it must stay in SAFE_STOP
+        s.cycle(None)
         s.mark("resume")
-        for _ in range(5 * s.drive_every):
-            s.cycle(CRUISE)
+        bad_arms = rejected_arms(s)  # re-arm requests that fail a check: it must stay in SAFE_STOP
+        for i in range(5 * s.drive_every):
+            s.cycle(CRUISE, extra=bad_arms[i // 2:i // 2 + 1] if i % 2 else ())
         s.mark("arm")
         for i in range(3 * status_cycles):
             s.cycle(CRUISE, arm=i % status_cycles == 0)

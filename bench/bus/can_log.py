@@ -129,9 +129,15 @@ def _cut_short(path: Path) -> str | None:
                 if tail and not tail.endswith(b"\n") and last != b"End TriggerBlock":
                     return (f"the last line has no end of line: the writer stopped in the middle of it (a killed "
                             f"writer, a full disk): {last[-120:].decode('utf-8', 'replace')!r}")
+                if tail and last.lower() != b"end triggerblock":
+                    return ("it does not end with 'End TriggerBlock': its writer never closed it (killed), the "
+                            "last frames may be lost (append that line to use the rest)")
             elif suffix == ".blf":
                 head = f.read(_BLF_HEADER_SIZE)
-                if len(head) == _BLF_HEADER_SIZE and head[:4] == b"LOGG":
+                if len(head) < _BLF_HEADER_SIZE:
+                    return (f"{len(head)} bytes, less than a BLF header: its writer never closed it (killed)"
+                            if len(head) < 4 or head[:4] == b"LOGG" else None)
+                if head[:4] == b"LOGG":
                     said = int.from_bytes(head[_BLF_SIZE_AT:_BLF_SIZE_AT + 8], "little")
                     size = path.stat().st_size
                     if said != size:

@@ -572,8 +572,8 @@ def test_frames_of_every_kind_a_bus_carries_pass_the_frame_check_and_round_trip_
     assert len(read_log(path)) == 4
 
 
-def test_an_asc_with_a_torn_last_line_or_a_blf_cut_short_is_refused(tmp_path):
-    """python-can's readers took both without a word: the torn line `... 00 0` as a frame ending in
+def test_an_asc_or_a_blf_its_writer_did_not_close_is_refused(tmp_path):
+    """python-can's readers took them without a word (a killed capture leaves them so): the torn line `... 00 0` as a frame ending in
     0x00 (replayed onto the bus, fed to the ECU), the BLF's frames before the cut as the whole log."""
     sent = frames(300)
     for i, m in enumerate(sent):
@@ -588,6 +588,14 @@ def test_an_asc_with_a_torn_last_line_or_a_blf_cut_short_is_refused(tmp_path):
     torn.write_text(asc.read_text().split("End TriggerBlock")[0].rstrip("\n")[:-1])
     with pytest.raises(LogFormatError, match=re.escape(f"{torn}: the last line has no end of line")):
         read_log(torn)
+    unclosed = tmp_path / "unclosed.asc"  # a killed capture's: whole lines, but not all of them
+    unclosed.write_text(asc.read_text().split("End TriggerBlock")[0])
+    with pytest.raises(LogFormatError, match=re.escape(f"{unclosed}: it does not end with 'End TriggerBlock'")):
+        read_log(unclosed)
+    empty = tmp_path / "empty.blf"  # a killed capture's: python-can's writer had written nothing yet
+    empty.write_bytes(b"")
+    with pytest.raises(LogFormatError, match=re.escape(f"{empty}: 0 bytes, less than a BLF header")):
+        read_log(empty)
     cut = tmp_path / "cut.blf"
     cut.write_bytes(blf.read_bytes()[:blf.stat().st_size // 2])
     with pytest.raises(LogFormatError, match=re.escape(f"{cut}: its header says {blf.stat().st_size} bytes, "

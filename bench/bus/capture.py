@@ -449,6 +449,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = config_from_args(args)
         refuse_in_process_bus(config, "the capture records what other processes send")
+    except BusUnavailable as exc:  # bad input: one line, exit 2, as every entry point
+        print(f"capture: {exc}", file=sys.stderr)
+        return 2
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file, or a path under one: bad input too
+        why = "a file, not a folder" if isinstance(exc, FileExistsError) else exc.strerror or exc
+        print(f"capture: --out {args.out}: {why}", file=sys.stderr)
+        return 2
+    try:
         run_capture(config, args.out, formats, name=args.name, log_channel=args.log_channel,
                     parent_pid=parent or None, ignore_sigint=args.ignore_sigint, lockstep=args.clock == "lockstep")
     except BusUnavailable as exc:  # bad input: one line, exit 2, as every entry point

@@ -401,6 +401,18 @@ def test_replay_speed_and_ignore_timestamps():
     assert all(m.is_rx for m in got)
 
 
+@pytest.mark.parametrize("under, says", [("", "a file, not a folder"), ("sub", "Not a directory")])
+def test_capture_out_that_is_no_folder_is_one_line_and_exit_2(tmp_path, under, says):
+    """It was exit 1 (`[Errno 20] Not a directory`), a failure of the capture, not bad input."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    out = blocker / under if under else blocker
+    proc = subprocess.run([sys.executable, "-m", "bench.bus.capture", "--out", str(out), *udp_config().to_cli_args()],
+                          capture_output=True, text=True, timeout=30, env=child_env())
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == f"capture: --out {out}: {says}"
+
+
 def test_replay_names_file_and_line_of_a_malformed_log(tmp_path):
     log = tmp_path / "bad.log"
     log.write_text("(1.000000) vcan0 100#0102 R\n(1.010000) vcan0 101# R\n(1.020000) vcan0 1022#11 R\n")

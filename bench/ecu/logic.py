@@ -15,8 +15,9 @@ What a real actuator ECU on this bus must do, and what this one does:
   marks every frame of the host as not received);
 - each tick (the ActuatorCommand cycle, 10 ms): turn the latest valid DriveCommand into wheel
   speed and servo targets with the acceleration, braking and steering-rate limits
-  (`bench.ecu.low_level`), starting from the measured speed and steering angle when it becomes
-  active; send ActuatorCommand (echoing the VehicleState cycle), and every 100 ms EcuStatus;
+  (`bench.ecu.low_level`), starting from the measured speed and steering angle (clipped to the
+  car's range) when it becomes active; send ActuatorCommand (echoing the VehicleState cycle),
+  and every 100 ms EcuStatus;
 - watchdog: no valid DriveCommand for `watchdog_cycles` DriveCommand cycles -> SAFE_STOP: brake
   to standstill, wheels straight, until DriveCommands are valid again AND the pilot re-arms it
   with EcuControl.ArmRequest;

@@ -585,8 +585,9 @@ def test_frames_of_every_kind_a_bus_carries_pass_the_frame_check_and_round_trip_
 
 
 def test_an_asc_or_a_blf_its_writer_did_not_close_is_refused(tmp_path):
-    """python-can's readers took them without a word (a killed capture leaves them so): the torn line `... 00 0` as a frame ending in
-    0x00 (replayed onto the bus, fed to the ECU), the BLF's frames before the cut as the whole log."""
+    """python-can's readers took them without a word (a killed capture leaves them so): the torn
+    line `... 00 0` as a frame ending in 0x00 (replayed onto the bus, fed to the ECU), the frames
+    before a cut or a kill as the whole log."""
     sent = frames(300)
     for i, m in enumerate(sent):
         m.timestamp = 1.0 + i / 100

@@ -401,6 +401,18 @@ def test_replay_speed_and_ignore_timestamps():
     assert all(m.is_rx for m in got)
 
 
+@pytest.mark.parametrize("under, says", [("", "a file, not a folder"), ("sub", "Not a directory")])
+def test_capture_out_that_is_no_folder_is_one_line_and_exit_2(tmp_path, under, says):
+    """It was exit 1 (`[Errno 20] Not a directory`), a failure of the capture, not bad input."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    out = blocker / under if under else blocker
+    proc = subprocess.run([sys.executable, "-m", "bench.bus.capture", "--out", str(out), *udp_config().to_cli_args()],
+                          capture_output=True, text=True, timeout=30, env=child_env())
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == f"capture: --out {out}: {says}"
+
+
 def test_replay_names_file_and_line_of_a_malformed_log(tmp_path):
     log = tmp_path / "bad.log"
     log.write_text("(1.000000) vcan0 100#0102 R\n(1.010000) vcan0 101# R\n(1.020000) vcan0 1022#11 R\n")
@@ -570,3 +582,35 @@ def test_frames_of_every_kind_a_bus_carries_pass_the_frame_check_and_round_trip_
             m.timestamp = 1.0 + i / 100
             writer.on_message_received(m)
     assert len(read_log(path)) == 4
+
+
+def test_an_asc_or_a_blf_its_writer_did_not_close_is_refused(tmp_path):
+    """python-can's readers took them without a word (a killed capture leaves them so): the torn
+    line `... 00 0` as a frame ending in 0x00 (replayed onto the bus, fed to the ECU), the frames
+    before a cut or a kill as the whole log."""
+    sent = frames(300)
+    for i, m in enumerate(sent):
+        m.timestamp = 1.0 + i / 100
+    asc, blf = tmp_path / "whole.asc", tmp_path / "whole.blf"
+    for writer in (can.ASCWriter(asc), can.BLFWriter(blf)):
+        with writer:
+            for m in sent:
+                writer.on_message_received(m)
+    assert len(read_log(asc)) == len(read_log(blf)) == len(sent)
+    torn = tmp_path / "torn.asc"
+    torn.write_text(asc.read_text().split("End TriggerBlock")[0].rstrip("\n")[:-1])
+    with pytest.raises(LogFormatError, match=re.escape(f"{torn}: the last line has no end of line")):
+        read_log(torn)
+    unclosed = tmp_path / "unclosed.asc"  # a killed capture's: whole lines, but not all of them
+    unclosed.write_text(asc.read_text().split("End TriggerBlock")[0])
+    with pytest.raises(LogFormatError, match=re.escape(f"{unclosed}: it does not end with 'End TriggerBlock'")):
+        read_log(unclosed)
+    empty = tmp_path / "empty.blf"  # a killed capture's: python-can's writer had written nothing yet
+    empty.write_bytes(b"")
+    with pytest.raises(LogFormatError, match=re.escape(f"{empty}: 0 bytes, less than a BLF header")):
+        read_log(empty)
+    cut = tmp_path / "cut.blf"
+    cut.write_bytes(blf.read_bytes()[:blf.stat().st_size // 2])
+    with pytest.raises(LogFormatError, match=re.escape(f"{cut}: its header says {blf.stat().st_size} bytes, "
+                                                       f"the file has {cut.stat().st_size}: cut short")):
+        read_log(cut)

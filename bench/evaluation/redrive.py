@@ -6,7 +6,8 @@ ActuatorCommand (in the order of CycleEcho) with its WheelSpeedTarget and Steeri
 Each re-simulated state is encoded exactly as the bench encodes VehicleState
 (`BenchNodes.vehicle_state`, counter included) and compared byte for byte with the logged
 VehicleState of that cycle; the re-simulated trajectory is also compared with every row of
-`series.csv` (written at full float precision), the last row being the final pose. In lockstep
+`series.csv` (written at full float precision), the last row being the final pose (on the time
+limit the last pilot cycle's: the drive ends after that cycle's commands). In lockstep
 everything is identical.
 """
 
@@ -29,6 +30,8 @@ from can_dbc import messages as dbc
 from can_dbc.codec import Codec, FrameRejected
 
 from bench.bus.can_log import ReplayError, frame_text, load_log, same_frame
+from bench.drive.loop import PILOT_HZ
+from bench.drive.metrics import EventKind
 from bench.drive.run_folder import CONFIG, SERIES, RunFolder, RunFolderError
 from bench.ecu.regression import rounded, signal_differences
 from bench.nodes.ecu_link import BenchNodes
@@ -188,6 +191,18 @@ def _c_stdout_to_stderr() -> Iterator[None]:
         sys.stdout.flush()
         os.dup2(saved, 1)
         os.close(saved)
+
+
+def _series_end(folder: RunFolder, cycles: int, pilot_every: int) -> int:
+    """The cycle of series.csv's last row for a log whose ActuatorCommands end at `cycles`: that
+    cycle (the drive stopped at a pilot cycle: goal, road edge, ...), or on the time limit
+    (events.json) the last pilot cycle before it, whose row was written before its last commands."""
+    try:
+        events = folder.read_events()
+    except RunFolderError:
+        events = []
+    timed_out = any(isinstance(e, dict) and e.get("kind") == EventKind.TIMEOUT.value for e in events)
+    return (cycles - 1) // pilot_every * pilot_every if timed_out else cycles
 
 
 VS_SIGNALS = tuple(dbc.VehicleState.signal(f) for f in ("speed", "yaw_rate", "measured_steering_angle"))
@@ -356,7 +371,7 @@ def redrive(run_dir: str | Path, codec: Codec | None = None, log_name: str = "ca
             final = {"cycle": cycle, "t": last["t"], "logged": {k: last[k] for k in ("x", "y", "yaw")},
                      "redriven": {"x": st.x, "y": st.y, "yaw": st.yaw}, "difference": diff,
                      "identical": all(v == 0 for v in diff.values())}
-            if cycle != cycles:
+            if cycle != _series_end(folder, cycles, hz // PILOT_HZ):
                 problems.append(f"series.csv ends at cycle {cycle}, the log's ActuatorCommands at cycle {cycles}")
     else:
         problems.append("series.csv has no rows")

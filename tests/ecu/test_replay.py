@@ -295,6 +295,25 @@ def test_redrive_reproduces_the_run_exactly(run_dir):
     assert "IDENTICAL" in report.format()
 
 
+def test_redrive_of_a_run_ended_by_its_time_limit_is_identical_and_a_lost_last_row_is_not(tmp_path):
+    """A drive on its time limit ends after the last cycle's commands: series.csv's last row is the
+    last pilot cycle before it (the log's ActuatorCommands run one cycle on); without that row the
+    re-drive still names the mismatch."""
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k not in CAN_ENV}
+    proc = subprocess.run([sys.executable, "-m", "bench", "run", "--layout", "loop", "--out", str(out),
+                           "--pilot", "expert", "--time-limit", "1.5", "--figures", "none"],
+                          cwd=REPO, env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=90)
+    assert proc.returncode == 1 and "timeout" in proc.stdout, proc.stdout + proc.stderr
+    report = redrive(out)
+    assert report.identical and report.problems == [], report.format()
+    assert report.final["cycle"] == report.cycles - 2
+    series = out / "series.csv"
+    series.write_text("".join(series.read_text().splitlines(keepends=True)[:-1]))
+    report = redrive(out)
+    assert not report.identical and any("series.csv ends at cycle" in p for p in report.problems), report.format()
+
+
 def test_redrive_finds_an_altered_actuator_command(run_dir, tmp_path):
     run_copy = tmp_path / "run"
     run_copy.mkdir()

@@ -84,6 +84,7 @@ __all__ = ["BEHAVIORS", "CONTROL_HZ", "HOLDOUT_SEED_BASE", "LOOKAHEAD", "MAX_SOU
            "plant_config", "pulse_value", "record", "record_source", "run_episode", "source_identity"]
 
 
+DATA_ROOT = "build/data"  # a recording's default --out is DATA_ROOT/<regime name>, as `make data` writes
 MAX_WORKERS = 64  # a typo such as 100000 would otherwise fork that many processes
 
 
@@ -227,7 +228,8 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
     ap.add_argument("--regime", default="robust", metavar="NAME|FILE",
                     help="the operating regime: a preset of bench/drive/regimes.yaml (robust, paper) or a YAML file "
                          "with one regime (default: %(default)s)")
-    ap.add_argument("--out", default="build/data/robust", help="output root (default: %(default)s)")
+    ap.add_argument("--out", default=None,
+                    help="output root (default: build/data/<regime>, the folder `make train REGIME=<regime>` reads)")
     ap.add_argument("--frames-per-behavior", type=int, default=RecordConfig.frames_per_behavior, metavar="N",
                     help="frames to record for each behaviour (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=0, metavar="S",
@@ -253,6 +255,8 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
     except ConfigError as exc:  # a regime file's own errors name its file, line and key
         print(f"error: --regime: {exc}", file=sys.stderr)
         return 2
+    if args.out is None:  # the regime's own folder: a paper recording never replaces robust's data
+        args.out = f"{DATA_ROOT}/{regime.name}"
     try:
         behaviors = tuple(b.strip() for b in args.behaviors.split(",") if b.strip())
         cfg = RecordConfig(seed=args.seed, frames_per_behavior=args.frames_per_behavior, behaviors=behaviors,

@@ -293,3 +293,20 @@ def test_the_cli_names_an_out_that_is_a_file(tmp_path, capsys):
     afile.touch()
     assert rec.main(["--out", str(afile), "--frames-per-behavior", "1", "--workers", "1", "--no-progress"]) == 2
     assert capsys.readouterr().err.splitlines() == [f"error: --out: cannot write to {afile}: File exists"]
+
+
+@pytest.mark.parametrize("flags, folder", [([], "build/data/robust"), (["--regime", "paper"], "build/data/paper")])
+def test_the_cli_records_into_the_regimes_own_folder_by_default(flags, folder, monkeypatch, capsys):
+    # `record --regime paper` without --out wrote into build/data/robust and replaced robust's data
+    seen = {}
+
+    def fake_record(cfg, out, workers=1, progress=True):
+        seen["out"] = str(out)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(rec, "check_writable", lambda out: None)
+    monkeypatch.setattr(rec, "record", fake_record)
+    with pytest.raises(SystemExit):
+        rec.main([*flags, "--frames-per-behavior", "1", "--workers", "1", "--no-progress"])
+    assert seen["out"] == folder
+    assert capsys.readouterr().out.rstrip().endswith(f"-> {folder}")

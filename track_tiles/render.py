@@ -162,7 +162,8 @@ def render_layout(layout: Layout, px_per_m: float, spec: TrackSpec = DEFAULT_SPE
 
 
 def texture_key(layout: Layout, px_per_m: float, spec: TrackSpec) -> str:
-    payload = json.dumps({"layout": layout.content_hash, "spec": spec.as_dict(), "px_per_m": px_per_m,
+    """The cache key of a texture; 256 and 256.0 are one resolution (JSON would spell them apart)."""
+    payload = json.dumps({"layout": layout.content_hash, "spec": spec.as_dict(), "px_per_m": float(px_per_m),
                           "version": RENDER_VERSION}, sort_keys=True, allow_nan=False)
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
 

@@ -125,3 +125,11 @@ def test_texture_cache_is_the_repositorys_build_or_the_users_cache(tmp_path, mon
     monkeypatch.delenv("XDG_CACHE_HOME")
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     assert texture_cache_dir(tmp_path / "site-packages") == tmp_path / "home" / ".cache" / "selector-bench" / "textures"
+
+
+def test_an_int_and_a_float_resolution_are_one_texture(tmp_path):
+    # `python -m track_tiles texture paper` (px_per_m 256) printed another file than a run's (256.0)
+    layout = load_layout("loop")
+    assert ground_texture(layout, px_per_m=64, cache_dir=tmp_path) == ground_texture(layout, px_per_m=64.0,
+                                                                                        cache_dir=tmp_path)
+    assert len(list(tmp_path.iterdir())) == 1

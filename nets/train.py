@@ -395,6 +395,9 @@ def _regime_of(datasets: Mapping[Behavior, BehaviorDataset]) -> dict[str, Any] |
     return regime
 
 
+_FLAGS = {"max_epochs": "--epochs", "patience": "--patience", "threads": "--threads"}  # TrainConfig field: flag
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineErrorParser(prog="python -m nets.train", description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="build/data/robust",
@@ -405,19 +408,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=TrainConfig.max_epochs, help="maximum epochs (default %(default)s)")
     ap.add_argument("--patience", type=int, default=TrainConfig.patience, help="early-stopping patience (default %(default)s)")
     ap.add_argument("--seed", type=int, default=0, help="a non-negative integer (default %(default)s)")
-    ap.add_argument("--threads", type=int, default=TrainConfig.threads)
-    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--threads", type=int, default=TrainConfig.threads,
+                    help="torch intra-op threads (default %(default)s)")
+    ap.add_argument("--no-augment", action="store_true",
+                    help="train on the frames as recorded (default: brightness, colour and offset jitter)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     if args.seed < 0:  # numpy refuses it only after the data is loaded, without naming the flag
         print(f"error: --seed must be a non-negative integer, got {args.seed}", file=sys.stderr)
         return 2
+    try:
+        cfg = TrainConfig(max_epochs=args.epochs, patience=args.patience, seed=args.seed, threads=args.threads,
+                          augment=not args.no_augment)
+    except ValueError as exc:  # TrainConfig names its field: say the flag it came from
+        message = str(exc)
+        for key, flag in _FLAGS.items():
+            if message.startswith(f"{key} "):
+                message = flag + message[len(key):]
+        print(f"error: {message}", file=sys.stderr)
+        return 2
     if (problem := _unwritable(Path(args.out))) is not None:  # before the data is loaded and trained on
         print(f"error: --out {args.out}: {problem}", file=sys.stderr)
         return 2
     try:
-        cfg = TrainConfig(max_epochs=args.epochs, patience=args.patience, seed=args.seed, threads=args.threads,
-                          augment=not args.no_augment)
         train_all(args.data, args.out, args.behaviors, cfg, progress=not args.quiet,
                   command=" ".join(["python -m nets.train", "--data", _portable(Path(args.data)), "--out",
                                     _portable(Path(args.out)), "--epochs", str(args.epochs), "--seed", str(args.seed),

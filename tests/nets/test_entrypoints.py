@@ -45,6 +45,15 @@ def test_train_names_a_negative_seed(tmp_path):
         "error: --seed must be a non-negative integer, got -1")
 
 
+@pytest.mark.parametrize("flag, value, named", [("--epochs", "0", "--epochs must be an integer in [1, 100000], got 0"),
+                                                ("--threads", "0", "--threads must be an integer in [1, 1024], got 0")])
+def test_train_names_the_flag_of_a_bad_setting_before_making_out(tmp_path, flag, value, named):
+    # it said TrainConfig's field (max_epochs, threads), after creating --out
+    assert one_line(run("nets.train", flag, value, "--data", str(tmp_path), "--out", str(tmp_path / "w"))) == (
+        f"error: {named}")
+    assert not (tmp_path / "w").exists()
+
+
 @pytest.fixture
 def nan_weights(tmp_path) -> Path:
     weights = tmp_path / "weights"

@@ -261,8 +261,12 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
         behaviors = tuple(b.strip() for b in args.behaviors.split(",") if b.strip())
         cfg = RecordConfig(seed=args.seed, frames_per_behavior=args.frames_per_behavior, behaviors=behaviors,
                            backend=args.backend, randomise=args.randomise, regime=regime)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except ValueError as exc:  # RecordConfig names its field: say the flag it came from
+        message = str(exc)
+        for key in ("frames_per_behavior", "behaviors"):
+            if message.startswith(f"{key} "):
+                message = "--" + key.replace("_", "-") + message[len(key):]
+        print(f"error: {message}", file=sys.stderr)
         return 2
     try:
         check_writable(args.out)  # before any worker starts: a file or read-only folder as --out

@@ -310,3 +310,14 @@ def test_the_cli_records_into_the_regimes_own_folder_by_default(flags, folder, m
         rec.main([*flags, "--frames-per-behavior", "1", "--workers", "1", "--no-progress"])
     assert seen["out"] == folder
     assert capsys.readouterr().out.rstrip().endswith(f"-> {folder}")
+
+
+@pytest.mark.parametrize("flags, named", [
+    (["--frames-per-behavior", "0"], "error: --frames-per-behavior must be an integer in [1, 1e+07], got 0"),
+    (["--behaviors", "turn_left,stop"],
+     "error: --behaviors must be among follow_lane, turn_left, turn_right, cross_crossing, got ['turn_left', 'stop']"),
+])
+def test_the_cli_names_the_flag_of_a_bad_recording_setting(flags, named, capsys):
+    # the message named RecordConfig's field (frames_per_behavior, behaviors), not the flag
+    assert rec.main([*flags, "--no-progress"]) == 2
+    assert capsys.readouterr().err.splitlines() == [named]

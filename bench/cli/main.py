@@ -20,7 +20,7 @@ from selector.config_checks import ConfigError
 from selector.opendrive import OpenDriveError
 from selector.route import RoutingError
 from selector.selector_config import CoefficientMode, Strategy
-from nets.weights import WeightsError
+from nets.weights import WeightsError, read_manifest
 from track_tiles.layout import LayoutError
 
 from bench.bus.capture import OnCaptureLoss
@@ -198,6 +198,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         bus = run_bus_config(base)
         refuse_in_process_bus(bus, f"--ecu {base.ecu.value} talks to an ECU and a capture in other processes")
         probe_bus(bus)  # a bus that does not open: one line, before anything is written
+    if not expert:  # a weights folder without a valid manifest: one line, before the world is built
+        for _, configs in plan:
+            read_manifest(configs[0].weights_folder())
 
     first = prepare(plan[0][1][0])
     print(f"layout   {first.layout.name}: {first.layout.cols} x {first.layout.rows} mats ({first.layout.source})")

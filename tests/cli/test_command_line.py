@@ -170,6 +170,20 @@ def test_selector_options_with_the_expert_pilot_are_refused(tmp_path, capsys, fl
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("regimes", ["robust", "robust,paper"])
+def test_a_weights_folder_without_a_manifest_is_one_line_before_anything_runs(tmp_path, capsys, regimes):
+    # it was refused only after the layout, map, texture and route were built and printed, and
+    # the map written into --out
+    assert main(["run", "--strategy", "basic", "--ecu", "inprocess", "--regime", regimes,
+                 "--weights", str(tmp_path / "none"), "--out", str(tmp_path / "run")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.splitlines() == [f"error: {tmp_path / 'none' / 'manifest.json'}: manifest missing (train with "
+                                         "`make data train REGIME=<name>` for nets/weights/<name>, or check the "
+                                         "weights folder)"]
+    assert not list((tmp_path / "run").rglob("*.xodr"))
+
+
 def test_make_bench_run_with_the_expert_pilot_passes_strategy_all():
     # the Makefile always passes --strategy $(STRATEGY), default all: PILOT=expert must still run
     from bench.cli.main import run_plan

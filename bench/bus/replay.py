@@ -117,8 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--speed", type=float, default=1.0, help="time scale: 2 plays twice as fast (default 1)")
     parser.add_argument("--ignore-timestamps", action="store_true",
                         help="send back to back, --gap apart, instead of with the recorded timing")
-    parser.add_argument("--gap", type=float, default=0.0001, help="seconds between frames with --ignore-timestamps")
-    parser.add_argument("--skip", type=float, default=60.0, help="shorten pauses longer than this (seconds)")
+    parser.add_argument("--gap", type=float, default=0.0001, help="seconds between frames with --ignore-timestamps (default %(default)s)")
+    parser.add_argument("--skip", type=float, default=60.0, help="cut pauses of the log longer than this to this, seconds (default %(default)g)")
     parser.add_argument("--id", dest="ids", type=_hex_id, action="append", metavar="HEX",
                         help="replay only frames with this arbitration ID (repeatable)")
     parser.add_argument("--exclude-id", dest="exclude_ids", type=_hex_id, action="append", metavar="HEX",

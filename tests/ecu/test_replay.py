@@ -265,7 +265,10 @@ def test_cli_help_bus_and_bad_run_dir(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["bus", "--help"])
     assert exc.value.code == 0
-    assert "python -m bench replay bus" in capsys.readouterr().out
+    bus_help = " ".join(capsys.readouterr().out.split())
+    assert "python -m bench replay bus" in bus_help
+    # --gap and --skip gave no default (python-can's 0.0001 s and 60 s)
+    assert "--ignore-timestamps (default 0.0001)" in bus_help and "this, seconds (default 60)" in bus_help
     garbled = write_log(tmp_path / "x.log", ["(1.0) vcan0 12#00"])
     assert main(["bus", str(garbled)]) == 2  # replay_bus's own check, before it opens a bus
     assert f"{garbled}:1:" in capsys.readouterr().err

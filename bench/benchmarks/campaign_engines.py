@@ -71,12 +71,14 @@ def driver_memory(run_folder: Path, n: int, work: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineErrorParser(prog="python -m bench.benchmarks.campaign_engines", description=__doc__.splitlines()[0])
-    ap.add_argument("--routes", type=int, default=4)
-    ap.add_argument("--strategies", default="basic,interpolation")
-    ap.add_argument("--ecu", default="emulator", choices=("emulator", "inprocess"))
-    ap.add_argument("--time-limit", type=float, default=30.0)
-    ap.add_argument("--memory-runs", type=int, default=1000)
+    ap = OneLineErrorParser(prog="python -m bench.benchmarks.campaign_engines", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--routes", type=int, default=4, help="seeded routes of the loop layout (default %(default)s)")
+    ap.add_argument("--strategies", default="basic,interpolation", help="comma-separated (default %(default)s)")
+    ap.add_argument("--ecu", default="emulator", choices=("emulator", "inprocess"),
+                    help="the runs' ECU (default %(default)s)")
+    ap.add_argument("--time-limit", type=float, default=30.0, help="simulated seconds per run (default %(default)g)")
+    ap.add_argument("--memory-runs", type=int, default=1000,
+                    help="runs the driver's memory is measured over (default %(default)s)")
     ap.add_argument("--figures", default="not-clean", choices=("all", "not-clean", "none"),
                     help="which runs draw their PNGs (default not-clean, the campaign's default)")
     args = ap.parse_args(argv)

@@ -34,7 +34,7 @@ def _values(codec: Codec, name: str, rng: random.Random) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineErrorParser(prog="python -m bench.benchmarks.e2e_profile", description=__doc__.splitlines()[0])
+    ap = OneLineErrorParser(prog="python -m bench.benchmarks.e2e_profile", description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=3000, help="frames timed per message and figure (default 3000)")
     args = ap.parse_args(argv)
     if args.frames < 1:

@@ -37,9 +37,9 @@ VARIANTS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineErrorParser(prog="python -m bench.benchmarks.expert_run", description=__doc__.splitlines()[0])
-    ap.add_argument("--layout", default="paper")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap = OneLineErrorParser(prog="python -m bench.benchmarks.expert_run", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--layout", default="paper", help="shipped layout or layout file (default %(default)s)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs timed (default %(default)s)")
     args = ap.parse_args(argv)
     layout = load_layout(args.layout)
     spec = layout.routes["default"]

@@ -55,7 +55,7 @@ def _stats(xs: list[float]) -> tuple[float, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineErrorParser(prog="python -m bench.benchmarks.nets_speed", description=__doc__.splitlines()[0])
+    ap = OneLineErrorParser(prog="python -m bench.benchmarks.nets_speed", description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped nets/weights/robust)")
     ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds (default %(default)s)")
     ap.add_argument("--calls", type=int, default=200, help="timed calls per variant and round (default %(default)s)")

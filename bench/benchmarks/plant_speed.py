@@ -133,11 +133,13 @@ def texture(frames: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineErrorParser(prog="python -m bench.benchmarks.plant_speed", description=__doc__.split("\n")[0])
-    ap.add_argument("--layout", default="paper")
-    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per physics rate")
-    ap.add_argument("--frames", type=int, default=200, help="camera frames per backend and resolution")
-    ap.add_argument("--sections", default="physics,camera,texture")
+    ap = OneLineErrorParser(prog="python -m bench.benchmarks.plant_speed", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--layout", default="paper", help="shipped layout or layout file (default %(default)s)")
+    ap.add_argument("--seconds", type=float, default=10.0,
+                    help="simulated seconds per physics rate (default %(default)g)")
+    ap.add_argument("--frames", type=int, default=200,
+                    help="camera frames per backend and resolution (default %(default)s)")
+    ap.add_argument("--sections", default="physics,camera,texture", help="comma-separated (default %(default)s)")
     args = ap.parse_args(argv)
     layout = load_layout(args.layout)
     sections = set(args.sections.split(","))

@@ -151,9 +151,10 @@ def print_results(results: list[LoopResult]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineErrorParser(prog="python -m bench.benchmarks.realtime_shield", description=__doc__.split("\n")[0])
+    ap = OneLineErrorParser(prog="python -m bench.benchmarks.realtime_shield", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=15.0, help="per configuration (default 15; 600 for 10 minutes)")
-    ap.add_argument("--priority", type=int, default=DEFAULT_PRIORITY, help="SCHED_FIFO priority when shielded")
+    ap.add_argument("--priority", type=int, default=DEFAULT_PRIORITY,
+                    help="SCHED_FIFO priority when shielded (default %(default)s)")
     ap.add_argument("--configs", default=",".join(config_name(*c) for c in CONFIGS),
                     help="comma-separated configurations to run (default all four: "
                          f"{', '.join(config_name(*c) for c in CONFIGS)})")

@@ -38,7 +38,7 @@ def _median_ms(fn, repeats: int) -> tuple[float, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineErrorParser(prog="python -m bench.benchmarks.route_query", description=__doc__.splitlines()[0])
+    ap = OneLineErrorParser(prog="python -m bench.benchmarks.route_query", description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=200, help="timed repetitions per figure (default 200)")
     args = ap.parse_args(argv)
     rng = random.Random(0)

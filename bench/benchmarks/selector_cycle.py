@@ -56,7 +56,7 @@ def record_inputs(config: RunConfig, run, plant_cfg, max_cycles: int = 5000):
 
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineErrorParser(prog="python -m bench.benchmarks.selector_cycle", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--weights", default="nets/weights/robust")
+    ap.add_argument("--weights", default="nets/weights/robust", help="networks' weights folder (default %(default)s)")
     ap.add_argument("--repeats", type=int, default=3, help="passes over the recorded cycles (default 3)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:

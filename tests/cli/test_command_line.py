@@ -193,3 +193,27 @@ def test_make_bench_run_with_the_expert_pilot_passes_strategy_all():
     base, plan = run_plan(args)
     assert [(preset, [c.pilot.value for c in configs]) for preset, configs in plan] == [
         ("robust", ["expert"]), ("paper", ["expert"])]
+
+
+class _Parsed(Exception):
+    """Raised by the patched parse_args: the parser a benchmark's main built, before it runs."""
+
+
+@pytest.mark.parametrize("module", ["campaign_engines", "can_loop.__main__", "e2e_profile", "expert_run",
+                                    "lockstep.__main__", "nets_speed", "plant_speed", "realtime_shield",
+                                    "route_query", "selector_cycle"])
+def test_a_benchmarks_help_is_whole_sentences_and_every_option_says_what_it_is(module, monkeypatch):
+    # the description was the docstring's first line, cut mid-sentence ("... on a Ray cluster of"),
+    # and options such as --routes or --layout had no help and no default
+    import argparse
+    import importlib
+
+    def parse_args(parser, *args, **kwargs):
+        raise _Parsed(parser)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_args)
+    with pytest.raises(_Parsed) as caught:
+        importlib.import_module(f"bench.benchmarks.{module}").main([])
+    parser = caught.value.args[0]
+    assert parser.description.rstrip().endswith("."), parser.description
+    assert [a.dest for a in parser._actions if not a.help] == []

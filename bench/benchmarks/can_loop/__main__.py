@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--spin-us", type=float, default=500.0, help="spin before each real-time deadline (default 500)")
     ap.add_argument("--flood-seconds", type=float, default=None, help="seconds per flood rate (default 3, quick 1)")
     ap.add_argument("--repeats", type=int, default=None, help="expert runs per ECU variant (default 3, quick 1)")
-    ap.add_argument("--sections", default="hop,realtime,flood,rtf")
+    ap.add_argument("--sections", default="hop,realtime,flood,rtf", help="comma-separated (default %(default)s)")
     args = ap.parse_args(argv)
     sections = set(args.sections.split(","))
     jitter_s = 5.0 if args.quick and args.seconds_jitter == 60.0 else args.seconds_jitter

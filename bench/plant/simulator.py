@@ -508,7 +508,7 @@ class Plant:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m bench.plant.simulator [--layout loop] [--gui]`: drive the default route's start lane open
-    loop (constant speed and steering) and save the last camera frame; a smoke test and a way
+    loop (constant speed and steering), and with --frame save the last camera frame; a smoke test and a way
     to look at the world in PyBullet's window where a display exists."""
     import argparse
     import time
@@ -517,14 +517,16 @@ def main(argv: list[str] | None = None) -> int:
 
     from bench.arguments import OneLineErrorParser
 
-    ap = OneLineErrorParser(prog="python -m bench.plant.simulator", description=main.__doc__.split("\n")[0])
-    ap.add_argument("--layout", default="loop")
+    ap = OneLineErrorParser(prog="python -m bench.plant.simulator",
+                            description=main.__doc__.split(": ", 1)[1].replace("drive", "Drive", 1))
+    ap.add_argument("--layout", default="loop", help="shipped layout or layout file (default %(default)s)")
     ap.add_argument("--gui", action="store_true", help="open PyBullet's window (needs a display)")
-    ap.add_argument("--speed", type=float, default=1.0, help="m/s")
-    ap.add_argument("--steer", type=float, default=0.0, help="deg")
-    ap.add_argument("--seconds", type=float, default=2.0)
-    ap.add_argument("--backend", default="tiny", choices=("tiny", "homography"))
-    ap.add_argument("--frame", default=None, help="write the last camera frame to this PNG")
+    ap.add_argument("--speed", type=float, default=1.0, help="wheel speed target, m/s (default %(default)g)")
+    ap.add_argument("--steer", type=float, default=0.0, help="steering angle, deg (default %(default)g)")
+    ap.add_argument("--seconds", type=float, default=2.0, help="simulated seconds (default %(default)g)")
+    ap.add_argument("--backend", default="tiny", choices=("tiny", "homography"),
+                    help="camera renderer (default %(default)s)")
+    ap.add_argument("--frame", default=None, help="write the last camera frame to this PNG (default: none)")
     args = ap.parse_args(argv)
     try:
         finite_number("--speed", args.speed, "[-10, 10] m/s")

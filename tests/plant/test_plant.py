@@ -519,3 +519,18 @@ def test_the_simulators_command_line_refuses_what_it_cannot_do_in_one_line(tmp_p
         err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
         assert len(err) == 1 and err[0].startswith("error: ") and says in err[0], (args, err)
     assert main(["--seconds", "0.05", "--frame", str(tmp_path / "f.png")]) == 0 and (tmp_path / "f.png").is_file()
+
+
+def test_the_simulators_help_says_what_it_does_and_each_options_default(capsys):
+    # the description was cut mid-phrase ("... start lane open") and --layout, --seconds and
+    # --backend had no help (nor their defaults)
+    from bench.plant.simulator import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "start lane open loop (constant speed and steering)" in text
+    for says in ("(default loop)", "m/s (default 1)", "deg (default 0)", "simulated seconds (default 2)",
+                 "camera renderer (default tiny)"):
+        assert says in text, says

@@ -10,7 +10,7 @@ from selector.config_checks import ConfigError, OneLineErrorParser, finite_numbe
 
 from .asam_qc import QcRunError, QcUnavailable, format_report, run_checker
 from .catalogue import CATALOGUE
-from .generator import GRID_RANGE, RECTANGLES_RANGE, random_layout
+from .generator import GRID_RANGE, HOLDOUT_SEED_BASE, RECTANGLES_RANGE, random_layout
 from .layout import Layout, LayoutError, Problem, load_layout, shipped_layouts
 from .network import build_network
 from .opendrive_export import write_opendrive
@@ -147,7 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_qc)
 
     s = sub.add_parser("generate", help="a seeded random valid layout as YAML (stdout, or -o FILE)")
-    s.add_argument("--seed", type=int, required=True)
+    s.add_argument("--seed", type=int, required=True,
+                   help="the generator's seed: same seed, same layout (the bench trains on seeds below "
+                        f"{HOLDOUT_SEED_BASE} and evaluates on the others)")
     s.add_argument("--rows", type=int, default=8, help=f"grid rows before cropping, {GRID_RANGE} (default 8)")
     s.add_argument("--cols", type=int, default=10, help=f"grid columns before cropping, {GRID_RANGE} (default 10)")
     s.add_argument("--rectangles", type=int, default=3,

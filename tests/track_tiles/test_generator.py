@@ -53,3 +53,10 @@ def test_generate_names_a_bad_size_in_one_line(flags, line, capsys):
 def test_generate_accepts_the_bounds(capsys):
     assert main(["generate", "--seed", "1", "--rows", "3", "--cols", "64", "--rectangles", "24"]) == 0
     assert "tiles:" in capsys.readouterr().out
+
+
+def test_generates_help_says_what_the_seed_is(capsys):
+    # --seed was the one option of the track_tiles command line without a help text
+    with pytest.raises(SystemExit):
+        main(["generate", "--help"])
+    assert "the generator's seed: same seed, same layout" in " ".join(capsys.readouterr().out.split())

@@ -411,7 +411,7 @@ def _safe(name: str) -> str:
 def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
     from bench.evaluation.regime_map import add_regime_map_arguments
 
-    p = OneLineErrorParser(prog=prog, description=__doc__.split("\n\n")[0] + " " + __doc__.split("\n\n")[2],
+    p = OneLineErrorParser(prog=prog, description=__doc__.split("\n\n")[0] + "\n" + __doc__.split("\n\n")[2],
                            formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=None, help="campaign folder (default build/eval; build/regime-map with "
                                                "--regime-map)")
@@ -423,7 +423,7 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
     p.add_argument("--routes", type=int, default=None,
                    help="seeded random routes per layout (default 25; 8 with --regime-map)")
     p.add_argument("--strategies", default=",".join(Strategy), help="comma-separated strategies (default all)")
-    p.add_argument("--regime", default=None, help="the runs' regime preset or YAML (default: RunConfig's)")
+    p.add_argument("--regime", default=None, help="the runs' regime: a preset or a YAML file (default robust)")
     p.add_argument("--ablations", action="store_true",
                    help="add speed+steering interpolation and a Turn Distance mismatch sweep")
     p.add_argument("--td-sweep", default="0.5,0.75,1.5,2.0",
@@ -440,7 +440,8 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
                    help="with --engine ray: the cluster, auto (the one this machine belongs to), HOST:PORT of its "
                         "head, or ray://HOST:PORT (Ray Client)")
     p.add_argument("--ecu", choices=(EcuKind.EMULATOR.value, EcuKind.INPROCESS.value), default=EcuKind.EMULATOR.value,
-                   help="emulator (default): each run on its own bus with its own emulator process")
+                   help="emulator (default): each run on its own bus with its own emulator and capture "
+                        "processes; inprocess: the same ECU logic in the run's process, no bus")
     p.add_argument("--time-limit", type=float, default=90.0, help="simulated seconds per run (default 90)")
     p.add_argument("--weights", default="",
                    help="networks' weights folder (default: the regime's own, nets/weights/<regime>: "

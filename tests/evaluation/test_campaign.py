@@ -155,3 +155,15 @@ def test_a_bus_no_run_can_use_is_one_line_before_the_campaign(tmp_path, monkeypa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eval: CAN bus:") and says in err[0]
     assert not (tmp_path / "c").exists()
+
+
+def test_the_eval_help_names_the_regimes_default_and_what_inprocess_is():
+    # --regime said "(default: RunConfig's)", --ecu described emulator only, and the description's
+    # first line ran on unwrapped into the next paragraph
+    from bench.evaluation.campaign import build_parser
+
+    parser = build_parser()
+    options = {a.option_strings[-1]: a.help for a in parser._actions if a.option_strings}
+    assert "(default robust)" in options["--regime"]
+    assert "inprocess: the same ECU logic in the run's process, no bus" in options["--ecu"]
+    assert max(len(line) for line in parser.description.splitlines()) <= 100

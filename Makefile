@@ -39,7 +39,8 @@ ECU_CHECK_ARGS ?= --spawn-emulator
 .PHONY: help venv test bench-run data train onnx eval ecu-c ecu-check render xodr qc benchmark clean vcan
 
 help: ## list the targets
-	@echo "selector-bench targets (variables: LAYOUT=$(LAYOUT), OUT=$(OUT), REGIME=$(REGIME)):"
+	@echo "selector-bench targets (variables: LAYOUT=$(LAYOUT), OUT=$(OUT), STRATEGY=$(STRATEGY), PILOT=$(PILOT);"
+	@echo "  bench-run drives REGIMES=$(REGIMES) (REGIME=x alone: x only); data, train, onnx use REGIME=$(REGIME)):"
 	@grep -E '^[a-z][a-zA-Z_-]*:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | awk -F'\t' '{printf "  make %-12s %s\n", $$1, $$2}'
 
 $(STAMP): requirements.txt pyproject.toml

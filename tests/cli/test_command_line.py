@@ -217,3 +217,14 @@ def test_a_benchmarks_help_is_whole_sentences_and_every_option_says_what_it_is(m
     parser = caught.value.args[0]
     assert parser.description.rstrip().endswith("."), parser.description
     assert [a.dest for a in parser._actions if not a.help] == []
+
+
+@pytest.mark.skipif(__import__("shutil").which("make") is None, reason="no make on this machine")
+def test_make_help_names_the_presets_bench_run_drives():
+    # its header said REGIME=robust, while make bench-run drives robust and paper unless REGIME is given
+    def header(*args: str) -> str:
+        out = subprocess.run(["make", "-s", "help", *args], cwd=REPO, capture_output=True, text=True, timeout=60).stdout
+        return " ".join(out.split("  make ")[0].split())
+
+    assert "bench-run drives REGIMES=robust,paper" in header() and "STRATEGY=all" in header()
+    assert "bench-run drives REGIMES=paper" in header("REGIME=paper")

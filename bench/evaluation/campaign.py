@@ -438,7 +438,7 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
                         "Ray cluster (--address), its files sent home")
     p.add_argument("--address", default="auto",
                    help="with --engine ray: the cluster, auto (the one this machine belongs to), HOST:PORT of its "
-                        "head, or ray://HOST:PORT (Ray Client)")
+                        "head, or ray://HOST:PORT (Ray Client); default auto")
     p.add_argument("--ecu", choices=(EcuKind.EMULATOR.value, EcuKind.INPROCESS.value), default=EcuKind.EMULATOR.value,
                    help="emulator (default): each run on its own bus with its own emulator and capture "
                         "processes; inprocess: the same ECU logic in the run's process, no bus")

@@ -166,4 +166,5 @@ def test_the_eval_help_names_the_regimes_default_and_what_inprocess_is():
     options = {a.option_strings[-1]: a.help for a in parser._actions if a.option_strings}
     assert "(default robust)" in options["--regime"]
     assert "inprocess: the same ECU logic in the run's process, no bus" in options["--ecu"]
+    assert options["--address"].endswith("; default auto")
     assert max(len(line) for line in parser.description.splitlines()) <= 100

@@ -24,7 +24,7 @@ from bench.ecu.regression import SHOW, check_ecu
 from bench.arguments import OneLineErrorParser, count
 
 DESCRIPTION = """\
-Replay a captured CAN log (candump .log as `bench run` writes it; .asc/.blf for `bus`).
+Replay a captured CAN log (candump .log as `bench run` writes it, or its .asc / .blf: `--capture-formats`).
 
 modes:
   check LOG        (b) ECU regression check: every frame of LOG the actuator ECU did not send

@@ -260,7 +260,9 @@ def test_cli_help_bus_and_bad_run_dir(tmp_path, capsys):
         main(["--help"])
     assert exc.value.code == 0
     text = capsys.readouterr().out
-    for words in ("check LOG", "redrive RUN_DIR", "bus LOG", "exit status", "0 identical", "1 differences"):
+    # it said .asc/.blf were for `bus` only; check and redrive read them too
+    for words in ("check LOG", "redrive RUN_DIR", "bus LOG", "exit status", "0 identical", "1 differences",
+                  "or its .asc / .blf"):
         assert words in text
     with pytest.raises(SystemExit) as exc:
         main(["bus", "--help"])
@@ -341,3 +343,18 @@ def test_redrive_cli_json_in_a_child_process(run_dir):
     assert proc.returncode == 0, stderr
     report = json.loads(stdout)
     assert report["identical"] is True and report["final"]["identical"] is True
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_check_and_redrive_read_the_runs_asc_and_blf_logs(run_dir, tmp_path, suffix, capsys):
+    # replay --help said .asc/.blf were for `bus` only: check and redrive take them as they take can.log
+    copy = tmp_path / "run"
+    copy.mkdir()
+    for name in ("config.json", "route.json", "series.csv"):
+        shutil.copy(run_dir / name, copy / name)
+    with can.Logger(str(copy / f"can{suffix}")) as writer:
+        for message in can.LogReader(str(run_dir / "can.log")):
+            writer.on_message_received(message)
+    assert main(["check", str(copy / f"can{suffix}")]) == 0
+    assert main(["redrive", str(copy), "--log", f"can{suffix}"]) == 0
+    assert capsys.readouterr().out.count("IDENTICAL") == 2

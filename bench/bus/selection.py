@@ -295,7 +295,11 @@ def resolve_bus_config(interface: str | None = None, channel: Any = None, *, run
         name = f"CAN_CONFIG_{context}" if context else "CAN_CONFIG"
         raise BusUnavailable(f"CAN bus: {name} is not JSON ({exc})") from None
     except (ValueError, TypeError) as exc:  # python-can's own checks, e.g. "Port config must be a number!"
-        raise BusUnavailable(f"CAN bus: {exc} {_WHERE}") from None
+        message = str(exc)
+        if message.startswith("Port config must be inside"):  # "0-65535 range!", refusing 0 and 65535 themselves
+            given = f" {kwargs['port']!r}" if "port" in kwargs else ""
+            message = f"port{given} is not a UDP port number in 1..65534"
+        raise BusUnavailable(f"CAN bus: {message} {_WHERE}") from None
     if (problem := bus_config_problem(config)) is not None:
         raise BusUnavailable(f"CAN bus: {problem} {_WHERE}")
     return config

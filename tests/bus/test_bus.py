@@ -228,7 +228,10 @@ def test_probe_bus_turns_a_bus_that_does_not_open_into_one_line():
 
 @pytest.mark.parametrize("args, env, says", [
     ({"port": "abc"}, {}, "Port config must be a number"),
-    ({"port": "99999999"}, {}, "Port config must be inside 0-65535"),
+    ({"port": "99999999"}, {}, "port '99999999' is not a UDP port number in 1..65534"),
+    # python-can's own message for these said "must be inside 0-65535 range!"
+    ({"port": 0}, {}, r"port 0 is not a UDP port number in 1\.\.65534"),
+    ({"port": "65535"}, {}, "port '65535' is not a UDP port number in 1..65534"),
     ({"interface": "udp_multicast", "channel": "notanaddress"}, {}, "channel 'notanaddress' is not an IP multicast"),
     ({"interface": "udp_multicast", "channel": "10.0.0.1"}, {}, "channel '10.0.0.1' is not an IP multicast"),
     ({}, {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "zzz"}, "channel 'zzz' is not an IP multicast"),
@@ -264,7 +267,7 @@ def test_the_host_local_bus_refuses_a_channel_that_is_no_address_and_leaves_no_b
 @pytest.mark.parametrize("argv, env, says", [
     (["bus", "--bus-kwargs", "port=abc"], {}, "Port config must be a number"),
     (["bus", "-b", "-5"], {}, "bitrate -5"),
-    (["ecu-check", "--bus-kwargs", "port=99999999"], {}, "Port config must be inside"),
+    (["ecu-check", "--bus-kwargs", "port=99999999"], {}, "port 99999999 is not a UDP port number in 1..65534"),
     (["emulator"], {"CAN_CONFIG": "{bad"}, "CAN_CONFIG is not JSON"),
     (["command-centre", "--goal", "1,1", "-i", "udp_multicast", "-c", "notanaddress"], {}, "'notanaddress'"),
     (["replay", "bus", "--no-progress", "LOG"], {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "zzz"}, "'zzz'"),

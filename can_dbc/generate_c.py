@@ -175,8 +175,11 @@ def main(argv: list[str] | None = None, prog: str = "python -m can_dbc.generate_
     args = p.parse_args(argv)
     try:
         result = generate(args.out, args.dbc, None if args.all_nodes else args.node, args.database_name)
-    except (DbcError, GenerateError, OSError) as exc:
+    except (DbcError, GenerateError) as exc:
         print(f"generate_c: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the DBC is read by load_codec (a DbcError): this is --out's folder or a file in it
+        print(f"generate_c: --out: cannot write to {exc.filename or args.out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     who = "every message" if result.node is None else f"node {result.node}"
     print(f"C codec for {who} in {args.out}: {', '.join(f.name for f in result.files)}")

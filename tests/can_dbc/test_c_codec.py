@@ -388,6 +388,14 @@ def test_bad_input_exits_2(tmp_path, capsys):
     assert "bad.dbc" in err and "NOBODY" in err
 
 
+def test_an_out_that_cannot_be_written_is_one_line_naming_it(tmp_path, capsys):
+    # it was Python's repr of the OSError: "generate_c: [Errno 17] File exists: '.../afile'"
+    afile = tmp_path / "afile"
+    afile.touch()
+    assert generate_c.main(["--out", str(afile)]) == 2
+    assert capsys.readouterr().err.splitlines() == [f"generate_c: --out: cannot write to {afile}: File exists"]
+
+
 @pytest.mark.parametrize("name", ["9x", "a b;", "", "x-y"])
 def test_a_database_name_that_is_not_a_c_identifier_is_refused(tmp_path, capsys, name):
     # 9x wrote C that does not compile (macro names must be identifiers), "a b;" wrote `a b;.h`

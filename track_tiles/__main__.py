@@ -171,8 +171,14 @@ def main(argv: list[str] | None = None) -> int:
     except LayoutError as exc:
         print(exc, file=sys.stderr)
         return 2
-    except (QcUnavailable, QcRunError, OSError) as exc:
+    except (QcUnavailable, QcRunError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file or folder it writes (layouts are read as LayoutError): name it and the cause
+        if exc.errno is None:  # the project's own message, e.g. qc's "no OpenDRIVE map at PATH"
+            print(f"error: {exc}", file=sys.stderr)
+        else:
+            print(f"error: cannot write to {exc.filename or 'the output'}: {exc.strerror}", file=sys.stderr)
         return 2
 
 

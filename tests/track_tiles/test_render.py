@@ -133,3 +133,16 @@ def test_an_int_and_a_float_resolution_are_one_texture(tmp_path):
     assert ground_texture(layout, px_per_m=64, cache_dir=tmp_path) == ground_texture(layout, px_per_m=64.0,
                                                                                         cache_dir=tmp_path)
     assert len(list(tmp_path.iterdir())) == 1
+
+
+@pytest.mark.parametrize("command", [["render", "loop"], ["xodr", "loop"], ["generate", "--seed", "1"]])
+def test_an_output_it_cannot_write_is_one_line_naming_it(tmp_path, capsys, command):
+    # it was the OSError's repr: "error: [Errno 20] Not a directory: '.../afile/x'"
+    from track_tiles.__main__ import main
+
+    afile = tmp_path / "afile"
+    afile.touch()
+    assert main([*command, "-o", str(afile / "x" / "out")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("error: cannot write to ") and str(afile) in err[0], err
+    assert err[0].endswith(": Not a directory") and "[Errno" not in err[0], err

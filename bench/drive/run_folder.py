@@ -159,9 +159,11 @@ class RunFolder:
         path = self / name
         try:
             return json.loads(path.read_text())
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):  # NotADirectory: the "folder" given is a file
             raise RunFolderError(f"{path}: no such file (not a run folder of `python -m bench run`?)") from None
-        except (OSError, ValueError) as exc:
+        except OSError as exc:
+            raise RunFolderError(f"{path}: cannot read it: {exc.strerror or exc}") from None
+        except ValueError as exc:
             raise RunFolderError(f"{path}: not valid JSON: {exc}") from None
 
     def _mapping(self, name: str) -> dict:
@@ -219,7 +221,7 @@ class RunFolder:
         path = self / SERIES
         try:
             series = read_time_series(path)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             raise RunFolderError(f"{path}: no such file (not a run folder of `python -m bench run`?)") from None
         except (OSError, ValueError) as exc:
             raise RunFolderError(f"{path}: cannot read it: {exc}") from None

@@ -44,6 +44,19 @@ def test_a_missing_or_broken_file_is_named(tmp_path):
         folder.read_config()
 
 
+def test_a_file_given_as_the_run_folder_or_a_folder_as_its_json_is_no_json_error(tmp_path):
+    # both said "not valid JSON: [Errno 20] Not a directory: ..." (or "[Errno 21] Is a directory")
+    afile = tmp_path / "afile"
+    afile.touch()
+    with pytest.raises(RunFolderError) as caught:
+        RunFolder(afile).read_config()
+    assert str(caught.value) == f"{afile / CONFIG}: no such file (not a run folder of `python -m bench run`?)"
+    (tmp_path / "run" / CONFIG).mkdir(parents=True)
+    with pytest.raises(RunFolderError) as caught:
+        RunFolder(tmp_path / "run").read_config()
+    assert str(caught.value) == f"{tmp_path / 'run' / CONFIG}: cannot read it: Is a directory"
+
+
 def test_report_and_redrive_name_a_missing_file_alike(tmp_path):
     expected = "{}: no such file (not a run folder of `python -m bench run`?)"
     with pytest.raises(ReportError) as report:

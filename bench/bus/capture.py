@@ -446,6 +446,11 @@ def main(argv: list[str] | None = None) -> int:
         os.nice(args.nice)
     formats = ["log"] + [fmt for fmt in ("asc", "blf") if getattr(args, fmt)]
     parent = os.getppid() if args.parent_pid is None else args.parent_pid
+    try:  # a folder it cannot make is bad input (exit 2); exit 1 is a capture that failed while it ran
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"capture: --out: cannot write to {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     try:
         config = config_from_args(args)
         refuse_in_process_bus(config, "the capture records what other processes send")

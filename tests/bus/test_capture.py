@@ -570,3 +570,13 @@ def test_frames_of_every_kind_a_bus_carries_pass_the_frame_check_and_round_trip_
             m.timestamp = 1.0 + i / 100
             writer.on_message_received(m)
     assert len(read_log(path)) == 4
+
+
+def test_an_out_the_capture_cannot_write_is_one_line_and_exit_2(tmp_path, capsys):
+    # it was exit 1 (a capture that failed while running) with the OSError's repr, before any bus opened
+    from bench.bus.capture import main
+
+    afile = tmp_path / "afile"
+    afile.touch()
+    assert main(["--out", str(afile), "--parent-pid", "0"]) == 2
+    assert capsys.readouterr().err.splitlines() == [f"capture: --out: cannot write to {afile}: File exists"]

@@ -170,6 +170,20 @@ def test_selector_options_with_the_expert_pilot_are_refused(tmp_path, capsys, fl
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("regimes", ["robust", "robust,paper"])
+def test_a_weights_folder_without_a_manifest_is_one_line_before_anything_runs(tmp_path, capsys, regimes):
+    # it was refused only after the layout, map, texture and route were built and printed, and
+    # the map written into --out
+    assert main(["run", "--strategy", "basic", "--ecu", "inprocess", "--regime", regimes,
+                 "--weights", str(tmp_path / "none"), "--out", str(tmp_path / "run")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.splitlines() == [f"error: {tmp_path / 'none' / 'manifest.json'}: manifest missing (train with "
+                                         "`make data train REGIME=<name>` for nets/weights/<name>, or check the "
+                                         "weights folder)"]
+    assert not list((tmp_path / "run").rglob("*.xodr"))
+
+
 def test_make_bench_run_with_the_expert_pilot_passes_strategy_all():
     # the Makefile always passes --strategy $(STRATEGY), default all: PILOT=expert must still run
     from bench.cli.main import run_plan
@@ -179,3 +193,38 @@ def test_make_bench_run_with_the_expert_pilot_passes_strategy_all():
     base, plan = run_plan(args)
     assert [(preset, [c.pilot.value for c in configs]) for preset, configs in plan] == [
         ("robust", ["expert"]), ("paper", ["expert"])]
+
+
+class _Parsed(Exception):
+    """Raised by the patched parse_args: the parser a benchmark's main built, before it runs."""
+
+
+@pytest.mark.parametrize("module", ["campaign_engines", "can_loop.__main__", "e2e_profile", "expert_run",
+                                    "lockstep.__main__", "nets_speed", "plant_speed", "realtime_shield",
+                                    "route_query", "selector_cycle"])
+def test_a_benchmarks_help_is_whole_sentences_and_every_option_says_what_it_is(module, monkeypatch):
+    # the description was the docstring's first line, cut mid-sentence ("... on a Ray cluster of"),
+    # and options such as --routes or --layout had no help and no default
+    import argparse
+    import importlib
+
+    def parse_args(parser, *args, **kwargs):
+        raise _Parsed(parser)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_args)
+    with pytest.raises(_Parsed) as caught:
+        importlib.import_module(f"bench.benchmarks.{module}").main([])
+    parser = caught.value.args[0]
+    assert parser.description.rstrip().endswith("."), parser.description
+    assert [a.dest for a in parser._actions if not a.help] == []
+
+
+@pytest.mark.skipif(__import__("shutil").which("make") is None, reason="no make on this machine")
+def test_make_help_names_the_presets_bench_run_drives():
+    # its header said REGIME=robust, while make bench-run drives robust and paper unless REGIME is given
+    def header(*args: str) -> str:
+        out = subprocess.run(["make", "-s", "help", *args], cwd=REPO, capture_output=True, text=True, timeout=60).stdout
+        return " ".join(out.split("  make ")[0].split())
+
+    assert "bench-run drives REGIMES=robust,paper" in header() and "STRATEGY=all" in header()
+    assert "bench-run drives REGIMES=paper" in header("REGIME=paper")

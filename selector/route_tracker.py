@@ -10,6 +10,9 @@ Why a window: a route may pass near itself (a figure-eight crossing, a hairpin n
 parallel lane); the nearest centreline point is then ambiguous. After the first update the
 projection is searched only from ``window_behind`` before to ``window_ahead`` after the previous
 ``s`` (sliding forward if the foot sits at the window's end, for callers that update rarely).
+A windowed foot whose travel heading is more than 90 degrees from the yaw (a later pass of the
+route crossing the car's lane inside the window: a small loop back into a crossing) gives way to
+the window's nearest foot running the car's way, when that one is within ``reacquire_distance``.
 Only when that windowed foot is farther than ``reacquire_distance`` from the car (default: the
 lane width there) does the tracker search the whole route, preferring points whose travel
 heading is within 90 degrees of the yaw, and take the global foot if it is closer.
@@ -75,7 +78,7 @@ class RouteTracker:
             foot = self._global(x, y, yaw)
             reacquired = True
         else:
-            foot = self._windowed(x, y, self._s)
+            foot = self._windowed(x, y, yaw, self._s)
             if foot.distance > self._reacquire_limit(foot):
                 candidate = self._global(x, y, yaw)
                 if candidate.distance < foot.distance:
@@ -85,18 +88,32 @@ class RouteTracker:
 
     # -- projection ---------------------------------------------------------------------------
 
-    def _windowed(self, x: float, y: float, s_prev: float) -> PolylineProjection:
+    def _windowed(self, x: float, y: float, yaw: float, s_prev: float) -> PolylineProjection:
         r = self.route
         n = len(r.s)
         for _ in range(64):  # slide at most 64 windows ahead in one update
             lo = max(int(r.s.searchsorted(s_prev - self.window_behind)) - 1, 0)
             hi = min(int(r.s.searchsorted(s_prev + self.window_ahead)) + 1, n)
             foot = project_onto_polyline(x, y, r.x, r.y, r.s, r.heading, lo, hi)
+            if math.cos(yaw - foot.heading) <= 0.0:
+                foot = self._facing(x, y, yaw, lo, hi, foot)
             at_window_end = foot.index >= hi - 2 and foot.fraction >= 1.0 and hi < n
             if not at_window_end:
                 return foot
             s_prev = foot.s + self.window_behind
         return foot
+
+    def _facing(self, x: float, y: float, yaw: float, lo: int, hi: int,
+                foot: PolylineProjection) -> PolylineProjection:
+        """For a windowed foot that runs against the car (a later pass of the route crossing the
+        car's lane, e.g. a loop back into a crossing): the window's nearest foot running the car's
+        way, if it is on the car's lane (within the reacquire limit); else `foot`."""
+        r = self.route
+        allowed = np.cos(r.heading[lo:hi] - yaw) > 0.0
+        if not allowed.any():
+            return foot
+        facing = project_onto_polyline(x, y, r.x, r.y, r.s, r.heading, lo, hi, allowed=allowed)
+        return facing if facing.distance <= self._reacquire_limit(facing) else foot
 
     def _global(self, x: float, y: float, yaw: float) -> PolylineProjection:
         r = self.route

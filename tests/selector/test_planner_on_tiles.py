@@ -270,3 +270,36 @@ def test_cli_plans_the_lap_or_refuses_in_one_line(tmp_dir):
     assert refused.returncode == 2 and refused.stdout == ""
     assert "Traceback" not in refused.stderr and refused.stderr.count("\n") == 1
     assert refused.stderr.startswith("error: no route from road 7 lane -1") and "no lap" in refused.stderr
+
+
+# -- a route crossing its own crossing again within the tracker's window ---------------------------
+
+KNOT = """\
+name: knot
+tiles: |
+  C:0   S:0  C:270 .
+  S:90  .    S:90  .
+  C:90  S:0  X     C:270
+  .     .    C:90  C:180
+"""
+
+
+@pytest.mark.parametrize("offset", [-0.005, 0.0, 0.005])
+def test_tracker_keeps_the_first_pass_where_the_loop_back_crosses_it(offset, tmp_dir):
+    # East through the crossing, three right bends back into it from the south, left to the west:
+    # the second pass's left-turn arc crosses the first pass 2.9 m later along the route, inside
+    # the tracker's window (3 m ahead). The tracker jumped onto the arc (s 0.93 -> 3.82), the
+    # selector turned left mid-crossing and the run ended "left its route", every strategy.
+    from selector.route_tracker import RouteTracker
+    from track_tiles.layout import parse_layout
+
+    _, _, planner = world(parse_layout(KNOT), tmp_dir)
+    route = planner.plan((1.5, 1.4, 0.0), (1.5, 1.6))
+    assert [i.kind.name for i in route.instructions] == ["CROSS", "TURN_RIGHT", "TURN_LEFT", "STOP"]
+    tracker = RouteTracker(route)
+    heading = np.unwrap(route.heading)
+    for n, s in enumerate(np.arange(0.0, route.length, 0.007)):  # between the 1 cm samples too
+        x, y, h = (float(np.interp(s, route.s, v)) for v in (route.x, route.y, heading))
+        p = tracker.update(x - offset * math.sin(h), y + offset * math.cos(h), h)
+        assert p.s == pytest.approx(s, abs=0.02)
+        assert p.reacquired == (n == 0)

@@ -107,6 +107,7 @@ def _figure(grid: dict, per: dict, key: str, title: str, cmap: str, rate: bool, 
                         color="white" if _luminance(fill) < 0.45 else "black",
                         bbox={"boxstyle": "round,pad=0.15", "fc": fill, "ec": "none"})
         x = np.linspace(xe[0], xe[-1], 400)
+        x = x[x > 0]  # the outer edge may reach 0 or below (TDs 0.3, 0.9): no boundary without a distance
         needed = np.array([braking_needed(strategy, v, per["cruise_speed"], per["turn_speed"]) for v in x])
         ax.plot(x, needed, zorder=3, **BOUNDARY)
         if needed.max() < ye[0] or needed.min() > ye[-1]:  # say where the curve is when it is off the panel

@@ -7,6 +7,7 @@ import csv
 import json
 import subprocess
 import sys
+import warnings
 
 import pytest
 
@@ -77,6 +78,18 @@ def test_figures_of_a_map_with_empty_and_errored_cells(tmp_path):
     written = write_map(tmp_path, summarise_map(rows, grid, {"robust": ROBUST}))
     assert [p.name for p in written] == ["regime_map.json", "regime_map.csv", "regime_map_robust_success.png",
                                          "regime_map_robust_clean.png", "regime_map_robust_speed_error.png"]
+    assert all(p.stat().st_size > 0 for p in written)
+
+
+def test_figures_of_turn_distances_whose_outer_edge_is_zero_warn_nothing(tmp_path):
+    # Turn Distances 0.3 and 0.9: the cells' outer edge is at TD 0, where basic's boundary
+    # (D = TD) divided by zero: a RuntimeWarning on the regime map's output, once per figure.
+    grid = {"presets": ["robust"], "braking": [1.0, 3.0], "turn_distances": [0.3, 0.9], "strategies": ["basic"],
+            "layouts": ["loop@default"], "routes": 1, "routes_per_cell": 1}
+    rows = [_row("basic", b, td) for b in (1.0, 3.0) for td in (0.3, 0.9)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        written = write_map(tmp_path, summarise_map(rows, grid, {"robust": ROBUST}))
     assert all(p.stat().st_size > 0 for p in written)
 
 

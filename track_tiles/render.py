@@ -74,7 +74,13 @@ class Canvas:
         cv2.circle(self.image, centre, radius_px << SUBPIXEL_BITS, rgb, -1, cv2.LINE_AA, SUBPIXEL_BITS)
 
     def text(self, xy: tuple[float, float], label: str, rgb: tuple[int, int, int], scale: float = 0.4) -> None:
+        """`label` with its lower left at `xy`, moved inside the picture where it would leave it (an
+        instruction near the east edge read '3 TURN_R')."""
         u, v = (self.to_px(np.array([xy]))[0] >> SUBPIXEL_BITS).tolist()
+        (w, h), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 3)
+        height, width = self.image.shape[:2]
+        u = max(min(u, width - w - 2), 1)
+        v = max(min(v, height - base - 2), h + 2)
         cv2.putText(self.image, label, (u, v), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 3, cv2.LINE_AA)
         cv2.putText(self.image, label, (u, v), cv2.FONT_HERSHEY_SIMPLEX, scale, rgb, 1, cv2.LINE_AA)
 

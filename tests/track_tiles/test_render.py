@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from track_tiles.layout import load_layout, parse_layout
-from track_tiles.render import ground_texture, render_layout, render_picture
+from track_tiles.render import Canvas, ground_texture, render_layout, render_picture
 from track_tiles.spec import DEFAULT_SPEC as SPEC
 
 PPM = 200
@@ -125,3 +125,14 @@ def test_texture_cache_is_the_repositorys_build_or_the_users_cache(tmp_path, mon
     monkeypatch.delenv("XDG_CACHE_HOME")
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     assert texture_cache_dir(tmp_path / "site-packages") == tmp_path / "home" / ".cache" / "selector-bench" / "textures"
+
+
+@pytest.mark.parametrize("xy", [(3.95, 0.5), (0.5, 0.01), (0.5, 1.99), (-0.2, 1.0)])
+def test_a_label_near_the_edge_is_drawn_whole_inside_the_picture(xy):
+    # route.png's instruction labels by the east edge were cut ("3 TURN_R"): the label moves inside.
+    def inked(at):
+        canvas = Canvas(np.zeros((200, 400, 3), np.uint8), 100.0, 2.0)
+        canvas.text(at, "3 TURN_RIGHT", (230, 120, 20))
+        return int(np.count_nonzero(canvas.image.any(axis=2)))
+
+    assert inked(xy) == inked((1.0, 1.0)) > 0

@@ -92,15 +92,25 @@ def _base_layout(spec: str) -> Layout:
 
 def check_layouts(text: str | None, default: Sequence[str]) -> list[str]:
     """The layout specs of `--layouts` (the default when not given), each loaded once: a name, file
-    or seed that is not a layout is one line before any run starts."""
+    or seed that is not a layout, or two specs whose runs would share a folder (one layout name
+    seeded twice, one named route twice), is one line before any run starts."""
     layouts = [s.strip() for s in (text if text is not None else ",".join(default)).split(",") if s.strip()]
     if not layouts:
         raise ConfigError("--layouts: give at least one layout (shipped name, file, random:SEED; LAYOUT@ROUTE)")
+    seen: dict[tuple[str, str | None], str] = {}  # (layout name, route; None: seeded) -> its spec
     for spec in layouts:
         base, at, named = spec.partition("@")
+        if not base:
+            raise ConfigError(f"--layouts: {spec}: no layout before @ (LAYOUT@ROUTE, e.g. paper@default)")
         layout = _base_layout(base)
-        if at:  # `paper@` ran seeded random routes instead of the named ones asked for
-            _named_routes(layout, base, named)
+        # `paper@` ran seeded random routes instead of the named ones asked for
+        for route in (_named_routes(layout, base, named) if at else [None]):
+            # seeded routes go into layouts/<name>.yaml, every run into runs/<name>/<route>/
+            if (layout.name, route) in seen:
+                raise ConfigError(f"--layouts: {seen[layout.name, route]} and {spec} are both layout "
+                                  f"'{layout.name}'{f' route {route}' if route else ''}: their runs would share "
+                                  f"runs/{layout.name}/ and be counted twice; give each once")
+            seen[layout.name, route] = spec
     return layouts
 
 

@@ -89,6 +89,20 @@ def test_named_routes_of_a_layout_and_seeded_ones_in_one_plan(tmp_path):
     assert check_layouts("paper@default,loop", ["paper"]) == ["paper@default", "loop"]
 
 
+def test_two_layout_specs_whose_runs_would_share_a_folder_are_refused(tmp_path):
+    # Two files of one layout name: the second's layouts/<name>.yaml replaced the first's before
+    # any run, so the first's runs drove the second's grid; the same spec twice ran and counted each run twice.
+    from bench.evaluation.campaign import check_layouts
+    other = tmp_path / "loop.yaml"
+    other.write_text("name: loop\ntiles: |\n  C:0   G:0  C:270\n  C:90  S:0  C:180\n")
+    with pytest.raises(ConfigError, match=f"--layouts: loop and {other} are both layout 'loop': their runs would "
+                                          "share runs/loop/ and be counted twice; give each once"):
+        check_layouts(f"loop,{other}", ["paper"])
+    with pytest.raises(ConfigError, match="paper@default and paper@default are both layout 'paper' route default"):
+        check_layouts("paper@default,paper@default", ["paper"])
+    assert check_layouts("paper@default,paper", ["paper"]) == ["paper@default", "paper"]
+
+
 def test_ablation_arms_sweep_around_the_training_value():
     arms = {a.name: a for a in ablation_arms(0.6, sweep=(0.5, 2.0))}
     assert arms["interpolation+steering"].settings == {"blend_steering": True}
@@ -117,6 +131,8 @@ def test_tiny_campaign_through_worker_processes(tmp_path):
     (["--layouts", "random:abc"], "--layouts: random:abc: SEED must be a whole number >= 0"),
     (["--layouts", "nosuch"], "--layouts: nosuch: no such layout file, and no shipped layout of that name"),
     (["--layouts", ""], "--layouts: give at least one layout"),
+    (["--layouts", "loop,loop"], "--layouts: loop and loop are both layout 'loop'"),  # ran, and counted, twice
+    (["--layouts", "@default"], "--layouts: @default: no layout before @"),  # 'cannot read: Is a directory'
     (["--routes", "0"], "--routes must be 1..10000, got 0"),
     (["--workers", "-1"], "--workers must be 0.."),
     (["--workers", "1000000"], "--workers must be 0.."),

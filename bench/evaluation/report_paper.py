@@ -113,6 +113,14 @@ def _before_failure(row: Mapping, switches: Sequence[Mapping]) -> Mapping | None
     return before[-1] if before else None
 
 
+NO_TURN = "its route has no turn or crossing: no Follow Lane -> turn switch to test the finding on"
+
+
+def _no_turn(switches: Sequence[Mapping]) -> bool:
+    """A run's switches (there are some: at least into Stop) and none into a turn or crossing network."""
+    return bool(switches) and not _network_entries(switches)
+
+
 def _entries_summary(switches: Sequence[Mapping]) -> str:
     entries = _network_entries(switches)
     if not entries:
@@ -150,9 +158,14 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
                     f"{_cm(basic['max_lat_cm'])}), the instability the paper describes without leaving the road"
                     + (f"; the largest after {entry_text(worst)}" if worst else ""))
             agrees = True
+        elif _no_turn(sw.get("basic", [])):
+            text, agrees = f"basic is clean here, and {NO_TURN}", None
         else:
-            text = (f"basic is clean here: {_entries_summary(sw.get('basic', []))}: the turn networks hold a car "
-                    f"handed over outside their interface")
+            entries = _network_entries(sw.get("basic", []))
+            held = ("the turn networks hold a car handed over outside their interface"
+                    if any(m.get("interface_ok") is False for m in entries) else
+                    "every entry was inside the network's interface")
+            text = f"basic is clean here: {_entries_summary(sw.get('basic', []))}: {held}"
             agrees = False
         claims.append({"claim": "basic fails at or right after the Follow Lane -> turn switch", "agrees": agrees,
                        "text": text})
@@ -205,6 +218,8 @@ def paper_claims(rows: Mapping[str, Mapping], switches: Mapping[str, Sequence[Ma
         claims.append({"claim": "hybrid is the slowest", "agrees": None, "text": _no_result_text(unfinished)})
     elif hybrid is None or not others:
         claims.append({"claim": "hybrid is the slowest", "agrees": None, "text": "hybrid or the others did not run"})
+    elif _no_turn(sw.get("hybrid", [])):  # no Transition before a turn: hybrid drove as interpolation
+        claims.append({"claim": "hybrid is the slowest", "agrees": None, "text": f"hybrid: {NO_TURN}"})
     elif not hybrid.get("time_s"):
         claims.append({"claim": "hybrid is the slowest", "agrees": False, "text": f"hybrid {outcome_text(hybrid)}"})
     else:

@@ -332,3 +332,31 @@ def test_an_expert_runs_report_names_the_expert_as_its_pilot(tmp_path):
     run = _set(_run(tmp_path / "expert", "", True, [1.0] * 10, [1.0] * 10, beh), pilot="expert")
     text = write_report([run], tmp_path / "report.html").read_text()
     assert "pilot: the expert driver (no networks, no Behavior Selector);" in text and "(?)" not in text
+
+
+def test_a_route_without_a_turn_tests_no_finding_about_turns(tmp_path):
+    """On a straight route (Follow Lane, then Stop) a clean basic run refuted "basic fails at the
+    Follow Lane -> turn switch" with "no switch to a turn or crossing network: the turn networks hold
+    a car handed over outside their interface", and hybrid, which had no Transition to drive,
+    refuted "hybrid is the slowest"."""
+    n, beh = 100, ["FOLLOW_LANE"] * 80 + ["STOP"] * 20
+    runs = [_run(tmp_path / s, s, True, [1.0] * n, [1.0 + e] * n, beh, time_s)
+            for s, e, time_s in (("basic", 0.0, 12.0), ("transition", 0.2, 12.0), ("interpolation", 0.1, 12.5),
+                                 ("hybrid", 0.1, 12.5))]
+    write_report(runs, tmp_path / "report.html")
+    claims = {c["claim"]: c for c in json.loads((tmp_path / "report.json").read_text())["vs_paper"]}
+    basic = claims["basic fails at or right after the Follow Lane -> turn switch"]
+    assert basic["agrees"] is None and "its route has no turn or crossing" in basic["text"], basic
+    assert "outside their interface" not in basic["text"]
+    hybrid = claims["hybrid is the slowest"]
+    assert hybrid["agrees"] is None and "its route has no turn or crossing" in hybrid["text"], hybrid
+
+
+def test_a_clean_basic_whose_entries_kept_the_interface_does_not_say_they_broke_it(tmp_path):
+    n, beh = 100, ["FOLLOW_LANE"] * 50 + ["TURN_RIGHT"] * 50
+    runs = [_run(tmp_path / s, s, True, [1.0] * n, [1.0] * n, beh) for s in ("basic", "transition", "interpolation")]
+    write_report(runs, tmp_path / "report.html")
+    claims = {c["claim"]: c for c in json.loads((tmp_path / "report.json").read_text())["vs_paper"]}
+    basic = claims["basic fails at or right after the Follow Lane -> turn switch"]
+    assert basic["agrees"] is False and basic["text"].startswith("basic is clean here: 0 of 1 entries"), basic
+    assert basic["text"].endswith("every entry was inside the network's interface")

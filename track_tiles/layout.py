@@ -423,7 +423,7 @@ def _parse_route_pose(data: object, layout: Layout, need_heading: bool) -> Route
         raise ValueError(f"cell {cell!r} must be [row, column]")
     r, c = cell[0] - 1, cell[1] - 1
     if not (0 <= r < layout.rows and 0 <= c < layout.cols):
-        raise ValueError(f"cell {cell} is outside the {layout.rows}x{layout.cols} grid")
+        raise ValueError(f"cell {cell} is outside the grid of {layout.rows} rows and {layout.cols} columns")
     tile = layout.tile_at(r, c)
     sides = [p.side for p in tile.ports()] if tile is not None else []
     if (tile is None or tile.kind.footprint != (1, 1) or tile.kind.is_junction or len(sides) != 2

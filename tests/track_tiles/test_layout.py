@@ -256,5 +256,12 @@ def test_a_routes_start_and_goal_problems_are_reported_together():
     """Validation reports every problem at once: a bad goal was hidden behind a bad start."""
     both = LOOP + "routes:\n  r: {start: {cell: [9, 9], heading: E}, goal: {cell: [1, 2]}}\n"
     msg = str(_error(both))
-    assert "route 'r': start: cell [9, 9] is outside the 3x3 grid" in msg
+    assert "route 'r': start: cell [9, 9] is outside the grid of 3 rows and 3 columns" in msg
     assert "route 'r': goal: cell [1, 2] needs a `heading`" in msg
+
+
+def test_a_cell_outside_a_grid_that_is_not_square_names_its_rows_and_columns():
+    # 'outside the 2x3 grid' beside validate's 'OK, 3 x 2 mats' (x by y): which is the row?
+    wide = "name: w\ntiles: |\n  C:0   G:0  C:270\n  C:90  S:0  C:180\n"
+    msg = str(_error(wide + "routes:\n  r: {start: {cell: [1, 4], heading: E}, goal: {cell: [2, 2], heading: W}}\n"))
+    assert "route 'r': start: cell [1, 4] is outside the grid of 2 rows and 3 columns" in msg

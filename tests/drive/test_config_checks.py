@@ -169,7 +169,7 @@ def test_route_planner_cli_refuses_a_nan_radius():
 
 def test_train_cli_refuses_zero_epochs(tmp_path):
     line = _one_line_error(["--data", str(tmp_path), "--out", str(tmp_path / "w"), "--epochs", "0"], module="nets.train")
-    assert line == "error: max_epochs must be an integer in [1, 100000], got 0"
+    assert line == "error: --epochs must be an integer in [1, 100000], got 0"
 
 
 @pytest.mark.parametrize("module, args, expected", [

@@ -191,6 +191,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     expert = base.pilot is PilotKind.EXPERT
     several = len(plan) > 1
     check_writable(out)  # a read-only or full folder: one line, exit 2, before any process starts
+    for _, configs in plan:  # a bad layout or route: one line, before PyBullet prints its banner
+        configs[0].layout_route()
     from bench.drive.metrics import EventKind
     from bench.drive.run import (RunInterrupted, RunOutputError, drive_configured, format_route, prepare,  # PyBullet
                                  run_bus_config)

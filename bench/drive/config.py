@@ -211,6 +211,17 @@ class RunConfig:
         installed = Path(nets.__file__).resolve().parent / "weights" / name
         return str(installed) if not Path(here).is_dir() and installed.is_dir() else here
 
+    def layout_route(self) -> tuple[Any, Any]:
+        """The run's layout and its route (track_tiles.layout; no PyBullet): a layout that is not
+        one, or a route it does not have, is one line before the plant is imported."""
+        from track_tiles.layout import load_layout
+
+        layout = load_layout(self.layout)
+        if self.route not in layout.routes:
+            raise ConfigError(f"layout {layout.name!r} has no route {self.route!r} "
+                              f"(it has: {', '.join(layout.routes) or 'none'})")
+        return layout, layout.routes[self.route]
+
     def faults(self) -> FaultConfig:
         return FaultConfig(drop_pct=self.fault_drop_pct, corrupt_pct=self.fault_corrupt_pct,
                            duplicate_pct=self.fault_duplicate_pct, delay_pct=self.fault_delay_pct,

@@ -26,7 +26,7 @@ import numpy as np
 from selector.route import Route
 from selector.opendrive_reader import parse_opendrive
 from selector.route_planner import RoutePlanner
-from track_tiles.layout import Layout, load_layout, route_pose_world
+from track_tiles.layout import Layout, route_pose_world
 from track_tiles.opendrive_export import write_opendrive
 from track_tiles.render import ground_texture
 from track_tiles.spec import DEFAULT_SPEC
@@ -38,7 +38,6 @@ from bench.ecu.logic import EcuConfig
 from bench.bus.selection import BusConfig, new_run_id, open_bus, resolve_bus_config
 from bench.bus.capture import CaptureWatch, start_capture
 from bench.bus.child import ChildProcess
-from selector.config_checks import ConfigError
 from .config import Clock, EcuKind, Figures, PilotKind, RunConfig
 from bench.nodes.cycle_timing import not_applicable
 from bench.nodes.ecu_link import CanEcu, InProcessEcu, RealTimeCanEcu
@@ -74,11 +73,7 @@ class PreparedRun:
 def prepare(config: RunConfig) -> PreparedRun:
     """World and plan of a run, written into `config.out`."""
     folder = RunFolder(config.out)
-    layout = load_layout(config.layout)
-    if config.route not in layout.routes:
-        raise ConfigError(f"layout {layout.name!r} has no route {config.route!r} "
-                          f"(it has: {', '.join(layout.routes) or 'none'})")
-    layout_route = layout.routes[config.route]
+    layout, layout_route = config.layout_route()
     folder.create()
     map_path = folder.map_file(layout.name)
     staged = map_path.with_name(f".{map_path.name}.tmp")  # the map, until the route is planned on it

@@ -179,3 +179,19 @@ def test_make_bench_run_with_the_expert_pilot_passes_strategy_all():
     base, plan = run_plan(args)
     assert [(preset, [c.pilot.value for c in configs]) for preset, configs in plan] == [
         ("robust", ["expert"]), ("paper", ["expert"])]
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--layout", "LAYOUT"], "LAYOUT:6: row 1, column 1: bad rotation '45' in 'C:45'"),
+    (["--route", "nosuch"], "error: layout 'paper' has no route 'nosuch' (it has: default)"),
+])
+def test_a_bad_layout_or_route_is_one_line_without_pybullets_banner(tmp_path, args, says):
+    # the layout was loaded after bench.drive.run imported PyBullet: its banner made the error two lines
+    path = tmp_path / "rot.yaml"
+    path.write_text((REPO / "track_tiles/layouts/loop.yaml").read_text().replace("C:0 ", "C:45", 1))
+    args = [str(path) if a == "LAYOUT" else a for a in args]
+    proc = subprocess.run([sys.executable, "-m", "bench", "run", *args, "--out", str(tmp_path / "run"),
+                           "--ecu", "inprocess"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith(says.replace("LAYOUT", f"error: {path}")), proc.stderr

@@ -45,6 +45,10 @@ from bench.drive.run_folder import CONFIG, SERIES, SUMMARY
 from bench.output import writing
 from selector.config_checks import ConfigError
 
+# Arrow's readers cancel themselves on SIGINT (ArrowCancelled, a traceback) even where the campaign
+# holds Ctrl-C to write what ran (bench.output.HeldCtrlC); Python's own handler decides instead.
+pa.enable_signal_handlers(False)
+
 RESULTS = "results"
 PLAN = "plan.parquet"
 LOCK = ".campaign.lock"

@@ -129,3 +129,35 @@ def test_a_fully_resumed_campaign_shows_its_runs_done(tmp_path, capsys):
     bar = capsys.readouterr().err.split("\r")[-1]
     assert "2/2" in bar and "resumed=2" in bar, bar
     assert json.loads((tmp_path / "table.json").read_text())["resumed"] == 2
+
+
+def test_ctrl_c_while_a_series_is_read_is_held_not_an_arrow_error(tmp_path):
+    # pyarrow's read_csv cancels itself on SIGINT (ArrowCancelled: a traceback, exit 1) even where
+    # the campaign holds Ctrl-C to write what ran
+    import os
+    import signal
+    import threading
+
+    from bench.evaluation.store import _series_table
+    from bench.output import HeldCtrlC
+
+    path = tmp_path / "series.csv"
+    path.write_text("t,speed,offset\n" + "".join(f"{i * 0.01:.2f},{i % 7 * 0.3:.3f},{i % 5 * 0.01:.3f}\n"
+                                                 for i in range(400_000)))
+    done = threading.Event()
+
+    def press() -> None:
+        while not done.is_set():
+            os.kill(os.getpid(), signal.SIGINT)
+            done.wait(0.002)
+
+    with HeldCtrlC() as ctrl_c:
+        presser = threading.Thread(target=press)
+        presser.start()
+        try:
+            for _ in range(5):
+                assert _series_table("h", path).num_rows == 400_000
+        finally:
+            done.set()
+            presser.join()
+    assert ctrl_c.pressed > 0

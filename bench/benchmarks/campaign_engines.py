@@ -43,7 +43,7 @@ class CannedEngine:
     def start(self, weights_folders=()) -> None:
         pass
 
-    def execute(self, tasks):
+    def execute(self, tasks, stopping=lambda: 0):
         from bench.evaluation.engines import Outcome
 
         for task in tasks:

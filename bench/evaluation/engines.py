@@ -20,8 +20,11 @@ import contextlib
 import dataclasses
 import json
 import os
+import signal
 import socket
+import sys
 import tempfile
+import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,28 +57,56 @@ class Outcome:
 
 def host_name() -> str:
     """This host, and the Ray node of this worker where it is one (several nodes may share a host)."""
-    try:
-        import ray
-
-        if ray.is_initialized():
-            return f"{socket.gethostname()}/{ray.get_runtime_context().get_node_id()[:8]}"
-    except ImportError:
-        pass
+    ray = sys.modules.get("ray")  # a Ray worker has it; a local one need not import it (slow) to be told no
+    if ray is not None and ray.is_initialized():
+        return f"{socket.gethostname()}/{ray.get_runtime_context().get_node_id()[:8]}"
     return socket.gethostname()
 
 
 # ----------------------------------------------------------------------------- the local engine
 
 
-def _local_run(task: "Task") -> tuple["Task", Outcome]:
+STOP_GRACE_S = 60.0  # after Ctrl-C, how long the runs in flight get to end their drives and write their results
+_stop = None  # in a pool worker: the driver's stop event (set on Ctrl-C)
+_stopped = False  # in a pool worker: a run of this worker was interrupted, so it starts no other
+
+
+def _init_worker(stop) -> None:
+    global _stop
+    _stop = stop
+    signal.signal(signal.SIGINT, _on_sigint)
+
+
+def _on_sigint(signum, frame) -> None:
+    """A pool worker's Ctrl-C between its runs: no traceback of the pool's loop, no further run."""
+    global _stopped
+    _stopped = True
+
+
+def _local_run(task: "Task") -> tuple["Task", Outcome | None]:
+    global _stopped
     from .campaign import run_task
 
-    return task, Outcome(run_task(task), None, host_name())
+    if _stopped or (_stop is not None and _stop.is_set()):  # Ctrl-C came: the queued runs do not start
+        return task, None
+    pool_worker = _stop is not None
+    if pool_worker:  # in the run, Ctrl-C is the run's (it holds it to end its drive and write its results)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        row = run_task(task)
+    finally:
+        if pool_worker:
+            signal.signal(signal.SIGINT, _on_sigint)
+    _stopped = _stopped or (pool_worker and row.get("error") == "interrupted")
+    return task, Outcome(row, None, host_name())
 
 
 class LocalEngine:
     """Worker processes of this machine (spawned: a clean interpreter each, no inherited PyBullet
-    state); `workers` 0 runs one after the other in this process."""
+    state); `workers` 0 runs one after the other in this process. Once `stopping()` (the driver's
+    Ctrl-C count) is nonzero no queued run starts, and the runs in flight, interrupted by the same
+    Ctrl-C, end their drives and write their results (at most `STOP_GRACE_S`; a second Ctrl-C:
+    the workers are terminated at once)."""
 
     name = "local"
 
@@ -85,16 +116,35 @@ class LocalEngine:
     def start(self, weights_folders: Iterable[str] = ()) -> None:
         pass
 
-    def execute(self, tasks: list["Task"]) -> Iterator[tuple["Task", Outcome]]:
+    def execute(self, tasks: list["Task"], stopping=lambda: 0) -> Iterator[tuple["Task", Outcome]]:
         if self.workers == 0:
             for task in tasks:
+                if stopping():
+                    return
                 yield _local_run(task)
             return
         import multiprocessing
 
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(self.workers, maxtasksperchild=20) as pool:
-            yield from pool.imap_unordered(_local_run, tasks)
+        stop = ctx.Event()
+        with ctx.Pool(self.workers, initializer=_init_worker, initargs=(stop,), maxtasksperchild=20) as pool:
+            results = pool.imap_unordered(_local_run, tasks)
+            asked = None
+            for _ in tasks:
+                while True:
+                    pressed = stopping()
+                    if pressed and asked is None:
+                        stop.set()
+                        asked = time.monotonic()
+                    if pressed > 1 or (asked is not None and time.monotonic() - asked > STOP_GRACE_S):
+                        return  # the pool is terminated on the way out
+                    try:
+                        item = results.next(timeout=0.2)
+                        break
+                    except multiprocessing.TimeoutError:
+                        continue
+                if item[1] is not None:  # None: not started, Ctrl-C came first
+                    yield item
 
     def close(self) -> None:
         pass
@@ -258,7 +308,7 @@ class RayEngine:
                                   f"({node['NodeID'][:8]}) runs another bench than this driver: "
                                   f"{'; '.join(diff)}; `make venv` at the driver's commit there, or leave it out")
 
-    def execute(self, tasks: list["Task"]) -> Iterator[tuple["Task", Outcome]]:
+    def execute(self, tasks: list["Task"], stopping=lambda: 0) -> Iterator[tuple["Task", Outcome]]:
         ray = self._ray
         remote = ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(execute_remote)
         limit = self.in_flight or max(2, 2 * self.workers)
@@ -273,7 +323,11 @@ class RayEngine:
 
         fill()
         while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
+            if stopping():  # Ctrl-C: the driver leaves; the runs not home are run again on resuming
+                return
+            if not done:
+                continue
             task = pending.pop(done[0])
             try:
                 got = ray.get(done[0])

@@ -17,6 +17,8 @@ import functools
 import hashlib
 import json
 import shutil
+import sys
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Callable
 
@@ -24,6 +26,7 @@ from tqdm import tqdm
 
 from bench.drive.config import RunConfig
 from bench.drive.run_folder import RunFolder
+from bench.output import HeldCtrlC
 
 from .engines import LocalEngine, Outcome, files_size, unpack_files
 from .environment import code_hash, weights_hash
@@ -118,7 +121,7 @@ def run_tasks(tasks: list, workers: int, progress: bool, rows: list[dict], resul
                 "node": outcome.node if outcome else "", "bytes_sent": files_size(outcome.files) if outcome else 0,
                 "weights_hash": keys[task.out][1], "code_hash": code}
 
-    with results_csv.open("w", newline="", buffering=1) as f, \
+    with ExitStack() as held, results_csv.open("w", newline="", buffering=1) as f, \
             tqdm(total=len(tasks), desc=desc, unit="run", disable=not progress, smoothing=0.1) as bar:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
@@ -150,24 +153,35 @@ def run_tasks(tasks: list, workers: int, progress: bool, rows: list[dict], resul
         bar.initial = bar.n = bar.last_print_n = counts["resumed"]
         bar.set_postfix({"resumed": counts["resumed"]}, refresh=False)
         attempts: dict[str, list[str]] = {}
+        ctrl_c = HeldCtrlC()
+        told: list[bool] = []
+
+        def stopping() -> int:
+            if ctrl_c.pressed and not told:
+                told.append(True)
+                tqdm.write("Ctrl-C: no more runs start; the runs in flight end and write their results "
+                           "(Ctrl-C again: stop at once)", file=sys.stderr)
+            return ctrl_c.pressed
+
         try:
             if todo:
                 engine.start(sorted({RunConfig(**t.settings()).weights_folder() for t in todo}))
+            held.enter_context(ctrl_c)  # Ctrl-C from here: the runs in flight write their results, then it stops
             while todo:
                 for task in todo:  # a stale or partial folder of an earlier configuration or attempt
                     if Path(task.out).exists():
                         shutil.rmtree(task.out)
                 retry = []
-                for task, outcome in engine.execute(todo):
+                for task, outcome in engine.execute(todo, stopping):
                     row = outcome.row
                     errs = attempts.setdefault(task.out, [])
                     errs.append(row.get("error") or "")
                     more = extra(task, len(errs), outcome)
                     deliver(task, outcome, more)
                     counts["bytes"] += more["bytes_sent"]
-                    if row.get("error") == "interrupted":
-                        raise KeyboardInterrupt
-                    if retry_after(errs):
+                    if row.get("error") == "interrupted":  # not a result: run again on resuming
+                        continue
+                    if retry_after(errs) and not ctrl_c.pressed:
                         retry.append(task)
                         counts["retried"] += 1
                         bar.total += 1
@@ -179,7 +193,9 @@ def run_tasks(tasks: list, workers: int, progress: bool, rows: list[dict], resul
                     bar.set_postfix({"failed": failed, "errors": errors, "resumed": counts["resumed"],
                                      "retried": counts["retried"]}, refresh=False)
                     bar.update(1)
-                todo = retry
+                todo = retry if not ctrl_c.pressed else []
+            if ctrl_c.pressed or any(e and e[-1] == "interrupted" for e in attempts.values()):
+                raise KeyboardInterrupt
         finally:
             engine.close()
             store.flush()

@@ -20,6 +20,7 @@ from bench.evaluation.runner import retry_after, run_key
 from tests.evaluation.engine_checks import same_campaign
 
 BASE = {"ecu": "inprocess", "time_limit": 30.0}
+REPO = Path(__file__).resolve().parents[2]
 EXPERT = [Arm("expert", "basic", {"pilot": "expert"})]  # no networks: quick
 
 
@@ -40,7 +41,7 @@ class FakeRemoteEngine:
         mine = fingerprint(weights_folders)
         self.expected = {"digest": digest(mine), "print": mine}
 
-    def execute(self, tasks):
+    def execute(self, tasks, stopping=lambda: 0):
         from bench.evaluation.campaign import error_row
 
         for task in tasks:
@@ -255,3 +256,38 @@ def test_run_key_reads_a_rewritten_layout_file_again(tmp_path):
     key = run_key(first)[0]
     second = plan_tasks(tmp_path / "c", ["loop"], 1, arms, {}, seed=2)[0]
     assert second.layout_file == first.layout_file and run_key(second)[0] != key
+
+
+@pytest.mark.slow
+def test_ctrl_c_lets_the_runs_in_flight_write_their_results_and_resuming_finishes_the_rest(tmp_path):
+    # the pool was terminated at once: a run interrupted mid-drive lost its summary.json and events
+    import os
+    import signal
+    import time
+
+    from bench.evaluation.store import current_runs
+
+    out = tmp_path / "eval"
+    cmd = [sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3", "--strategies", "basic",
+           "--workers", "2", "--ecu", "inprocess", "--figures", "none", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.read_text().count("\n") > 50 for p in out.glob("runs/*/*/*/series.csv")):
+            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    driven = list(out.glob("runs/*/*/*/series.csv"))
+    assert driven and all((p.parent / "summary.json").is_file() for p in driven), [str(p) for p in driven]
+    reasons = [json.loads((p.parent / "summary.json").read_text())["reason"] for p in driven]
+    assert "interrupted" in reasons, reasons
+    again = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    rows = current_runs(out, ("route", "error"))
+    assert sorted(r["route"] for r in rows) == ["r0", "r1", "r2"] and not any(r["error"] for r in rows)

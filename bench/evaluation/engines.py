@@ -2,7 +2,8 @@
 only runs them and hands each one's outcome back to the driver.
 
 - `LocalEngine` (the default, nothing to install or start): worker processes of this machine
-  (`--workers`, 0 = one after the other in this process); each run writes its run folder itself.
+  (`--workers`, 0 = one after the other in this process); each run writes its run folder itself;
+  a worker that dies loses its pool's runs in flight (rows `lost: ...`, retried), not the campaign.
 - `RayEngine` (`--engine ray --address auto|HOST:PORT|ray://...`): every run a Ray task on an
   existing cluster. No shared filesystem is assumed: the task (`execute_remote`, a pure function
   of its run's configuration) runs in a private folder of its node and returns the run folder's
@@ -67,13 +68,13 @@ def host_name() -> str:
 
 
 STOP_GRACE_S = 60.0  # after Ctrl-C, how long the runs in flight get to end their drives and write their results
-_stop = None  # in a pool worker: the driver's stop event (set on Ctrl-C)
-_stopped = False  # in a pool worker: a run of this worker was interrupted, so it starts no other
+_pool_worker = False  # this process is a worker of the local engine's pool
+_stopped = False  # in a pool worker: Ctrl-C came (a run was interrupted), so it starts no other
 
 
-def _init_worker(stop) -> None:
-    global _stop
-    _stop = stop
+def _init_worker() -> None:
+    global _pool_worker
+    _pool_worker = True
     signal.signal(signal.SIGINT, _on_sigint)
 
 
@@ -87,26 +88,34 @@ def _local_run(task: "Task") -> tuple["Task", Outcome | None]:
     global _stopped
     from .campaign import run_task
 
-    if _stopped or (_stop is not None and _stop.is_set()):  # Ctrl-C came: the queued runs do not start
+    if _stopped:  # Ctrl-C came: no run starts (None)
         return task, None
-    pool_worker = _stop is not None
-    if pool_worker:  # in the run, Ctrl-C is the run's (it holds it to end its drive and write its results)
+    if _pool_worker:  # in the run, Ctrl-C is the run's (it holds it to end its drive and write its results)
         signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         row = run_task(task)
     finally:
-        if pool_worker:
+        if _pool_worker:
             signal.signal(signal.SIGINT, _on_sigint)
-    _stopped = _stopped or (pool_worker and row.get("error") == "interrupted")
+    _stopped = _stopped or (_pool_worker and row.get("error") == "interrupted")
     return task, Outcome(row, None, host_name())
+
+
+def _end_pool(pool, running: dict) -> None:
+    pool.shutdown(wait=not running, cancel_futures=True)
+    if running:  # left early (a second Ctrl-C, the grace over): its runs are run again on resuming
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
 
 
 class LocalEngine:
     """Worker processes of this machine (spawned: a clean interpreter each, no inherited PyBullet
-    state); `workers` 0 runs one after the other in this process. Once `stopping()` (the driver's
-    Ctrl-C count) is nonzero no queued run starts, and the runs in flight, interrupted by the same
-    Ctrl-C, end their drives and write their results (at most `STOP_GRACE_S`; a second Ctrl-C:
-    the workers are terminated at once)."""
+    state), one run each at a time; `workers` 0 runs one after the other in this process. A
+    worker that dies (killed, out of memory) loses its pool's runs in flight: each is a row
+    `lost: ...` (the runner retries it) and the rest go to a new pool. Once `stopping()` (the
+    driver's Ctrl-C count) is nonzero no run starts, and the runs in flight, interrupted by the
+    same Ctrl-C, end their drives and write their results (at most `STOP_GRACE_S`; a second
+    Ctrl-C: the workers are terminated at once)."""
 
     name = "local"
 
@@ -124,27 +133,42 @@ class LocalEngine:
                 yield _local_run(task)
             return
         import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures.process import BrokenProcessPool
 
-        ctx = multiprocessing.get_context("spawn")
-        stop = ctx.Event()
-        with ctx.Pool(self.workers, initializer=_init_worker, initargs=(stop,), maxtasksperchild=20) as pool:
-            results = pool.imap_unordered(_local_run, tasks)
-            asked = None
-            for _ in tasks:
-                while True:
+        from .campaign import error_row
+
+        todo = list(reversed(tasks))
+        asked = None
+        while todo:  # a new pool after a worker died
+            pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                       initializer=_init_worker, max_tasks_per_child=20)
+            running: dict = {}
+            broken = False
+            try:
+                while (todo and not broken) or running:
                     pressed = stopping()
-                    if pressed and asked is None:
-                        stop.set()
-                        asked = time.monotonic()
+                    asked = asked or (time.monotonic() if pressed else None)
                     if pressed > 1 or (asked is not None and time.monotonic() - asked > STOP_GRACE_S):
-                        return  # the pool is terminated on the way out
-                    try:
-                        item = results.next(timeout=0.2)
-                        break
-                    except multiprocessing.TimeoutError:
-                        continue
-                if item[1] is not None:  # None: not started, Ctrl-C came first
-                    yield item
+                        return
+                    while todo and not (pressed or broken) and len(running) < self.workers:
+                        task = todo.pop()
+                        running[pool.submit(_local_run, task)] = task
+                    if not running:
+                        return
+                    for future in wait(running, timeout=0.2, return_when=FIRST_COMPLETED).done:
+                        task = running.pop(future)
+                        try:
+                            outcome = future.result()[1]
+                        except BrokenProcessPool:
+                            broken = True
+                            outcome = Outcome(error_row(task, "lost: its worker process died"), None, host_name())
+                        if outcome is not None:  # None: not started, Ctrl-C came first
+                            yield task, outcome
+            finally:
+                _end_pool(pool, running)
+            if stopping():
+                return
 
     def close(self) -> None:
         pass

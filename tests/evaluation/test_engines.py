@@ -291,3 +291,45 @@ def test_ctrl_c_lets_the_runs_in_flight_write_their_results_and_resuming_finishe
     assert again.returncode == 0, again.stderr[-2000:]
     rows = current_runs(out, ("route", "error"))
     assert sorted(r["route"] for r in rows) == ["r0", "r1", "r2"] and not any(r["error"] for r in rows)
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_run_loses_only_its_pools_runs_which_are_run_again(tmp_path):
+    # multiprocessing.Pool never returned the killed worker's run: the campaign hung for ever
+    import os
+    import signal
+    import time
+
+    from bench.evaluation.store import current_runs
+
+    out = tmp_path / "eval"
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3",
+                             "--strategies", "basic", "--workers", "2", "--ecu", "inprocess", "--figures", "none",
+                             "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.read_text().count("\n") > 20 for p in out.glob("runs/*/*/*/series.csv")):
+            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
+            time.sleep(0.02)
+        kids = [int(d) for d in os.listdir("/proc") if d.isdigit() and _parent(d) == proc.pid]
+        workers = [k for k in kids if b"spawn_main" in _cmdline(k) and b"resource_tracker" not in _cmdline(k)]
+        os.kill(workers[0], signal.SIGKILL)
+        stdout, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
+    assert "retries" in stdout and "(0 retries)" not in stdout, stdout
+    rows = current_runs(out, ("route", "error"))
+    assert sorted(r["route"] for r in rows) == ["r0", "r1", "r2"] and not any(r["error"] for r in rows)
+
+
+def _parent(pid: str) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
+def _cmdline(pid: int) -> bytes:
+    with open(f"/proc/{pid}/cmdline", "rb") as f:
+        return f.read()

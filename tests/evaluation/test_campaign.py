@@ -155,3 +155,13 @@ def test_a_bus_no_run_can_use_is_one_line_before_the_campaign(tmp_path, monkeypa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eval: CAN bus:") and says in err[0]
     assert not (tmp_path / "c").exists()
+
+
+def test_a_groups_means_do_not_depend_on_the_order_its_runs_finished():
+    # a campaign and the same one resumed showed 6.10 -> 6.11 s in `eval compare` with no run changed
+    import itertools
+
+    from bench.evaluation.campaign import mean
+
+    times = [7.7, 5.22, 7.76, 4.58, 5.38, 5.1, 8.52, 4.58]
+    assert len({mean(list(p)) for p in itertools.islice(itertools.permutations(times), 0, 40000, 7)}) == 1

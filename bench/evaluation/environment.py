@@ -86,10 +86,10 @@ def package_versions() -> dict[str, str | None]:
     return versions
 
 
-def fingerprint(weights_folders: Iterable[str] = ()) -> dict:
+def fingerprint(weights_folders: Iterable[str | os.PathLike] = ()) -> dict:
     """This process's bench as the driver compares it: python, code, commit, weights, packages."""
     return {"python": platform.python_version(), "code": code_hash(), "commit": git_commit(),
-            "weights": {w: weights_hash(w) for w in sorted(set(weights_folders))},
+            "weights": {w: weights_hash(w) for w in sorted({str(f) for f in weights_folders})},  # Path or text
             "packages": package_versions()}
 
 

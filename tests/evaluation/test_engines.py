@@ -333,3 +333,9 @@ def _parent(pid: str) -> int:
 def _cmdline(pid: int) -> bytes:
     with open(f"/proc/{pid}/cmdline", "rb") as f:
         return f.read()
+
+
+def test_the_fingerprint_takes_a_weights_folder_as_a_path_or_text():
+    # `eval --engine ray` passed a Path: json.dumps of its keys was a TypeError traceback before any run
+    folder = REPO / "nets" / "weights" / "robust"
+    assert digest(fingerprint([folder])) == digest(fingerprint([str(folder)]))

@@ -2,8 +2,8 @@
 
     python -m bench eval [--layouts paper,city,random:10001,random:10002] [--routes 25] [--workers 2]
 
-Beyond the paper's single route. Each layout gets `routes` seeded random routes (start and goal
-on straight mats, reachable, at least `min_mats` mats apart along the lanes), written into a
+Beyond the paper's single route. Each layout gets `--routes` seeded random routes (start and goal
+on straight mats, reachable, at least 6 mats apart along the lanes), written into a
 layout file of the campaign folder (`layouts/<name>.yaml`), so every run of the campaign is an
 ordinary `python -m bench run --layout layouts/<name>.yaml --route rN --strategy S` that anyone
 can repeat alone; `LAYOUT@ROUTE` (e.g. `paper@default`) takes the layout's own named route
@@ -411,11 +411,17 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in name)
 
 
+EPILOG = """\
+Interrupted (Ctrl-C, a lost worker or node), the same command again runs only the runs that are
+missing. Two campaigns side by side: python -m bench eval compare OLD NEW (per arm and layout
+old -> new, and the runs whose result changed)."""
+
+
 def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
     from bench.evaluation.regime_map import add_regime_map_arguments
 
-    p = OneLineErrorParser(prog=prog, description=__doc__.split("\n\n")[0] + " " + __doc__.split("\n\n")[2],
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineErrorParser(prog=prog, description=__doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[2],
+                           formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
     p.add_argument("--out", default=None, help="campaign folder (default build/eval; build/regime-map with "
                                                "--regime-map)")
     p.add_argument("--layouts", default=None,
@@ -426,7 +432,7 @@ def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
     p.add_argument("--routes", type=int, default=None,
                    help="seeded random routes per layout (default 25; 8 with --regime-map)")
     p.add_argument("--strategies", default=",".join(Strategy), help="comma-separated strategies (default all)")
-    p.add_argument("--regime", default=None, help="the runs' regime preset or YAML (default: RunConfig's)")
+    p.add_argument("--regime", default=None, help="the runs' regime preset or YAML (default robust)")
     p.add_argument("--ablations", action="store_true",
                    help="add speed+steering interpolation and a Turn Distance mismatch sweep")
     p.add_argument("--td-sweep", default="0.5,0.75,1.5,2.0",

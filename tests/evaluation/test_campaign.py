@@ -165,3 +165,12 @@ def test_a_groups_means_do_not_depend_on_the_order_its_runs_finished():
 
     times = [7.7, 5.22, 7.76, 4.58, 5.38, 5.1, 8.52, 4.58]
     assert len({mean(list(p)) for p in itertools.islice(itertools.permutations(times), 0, 40000, 7)}) == 1
+
+
+def test_evals_help_names_compare_and_resuming():
+    # `eval --help` never said `eval compare` existed, nor that the same command resumes
+    from bench.evaluation.campaign import build_parser
+
+    text = build_parser().format_help()
+    assert "python -m bench eval compare OLD NEW" in text and "runs only the runs that are" in text
+    assert "RunConfig" not in text and "`min_mats`" not in text

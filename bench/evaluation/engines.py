@@ -76,6 +76,25 @@ def _init_worker() -> None:
     global _pool_worker
     _pool_worker = True
     signal.signal(signal.SIGINT, _on_sigint)
+    _quiet_import("pybullet")
+
+
+def _quiet_import(module: str) -> None:
+    """Import `module` with this process's stdout and stderr closed: PyBullet's banner (C stdio, at
+    import) from every worker broke the driver's progress bar line."""
+    import importlib
+
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        importlib.import_module(module)
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
 
 
 def _on_sigint(signum, frame) -> None:

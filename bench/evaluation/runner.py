@@ -121,8 +121,7 @@ def run_tasks(tasks: list, workers: int, progress: bool, rows: list[dict], resul
                 "node": outcome.node if outcome else "", "bytes_sent": files_size(outcome.files) if outcome else 0,
                 "weights_hash": keys[task.out][1], "code_hash": code}
 
-    with ExitStack() as held, results_csv.open("w", newline="", buffering=1) as f, \
-            tqdm(total=len(tasks), desc=desc, unit="run", disable=not progress, smoothing=0.1) as bar:
+    with ExitStack() as held, results_csv.open("w", newline="", buffering=1) as f:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         failed = errors = 0
@@ -148,10 +147,10 @@ def run_tasks(tasks: list, workers: int, progress: bool, rows: list[dict], resul
                     store.add(marker["row"], Path(task.out), extra(task, 0, None, marker))
             else:
                 todo.append(task)
-        # the resumed runs shown done (4/4 when all were) but left out of the rate and the ETA
-        bar.reset(total=len(tasks))
-        bar.initial = bar.n = bar.last_print_n = counts["resumed"]
-        bar.set_postfix({"resumed": counts["resumed"]}, refresh=False)
+        # the resumed runs shown done (4/4 when all were) but left out of the rate and the ETA; the bar
+        # starts here, once (it was drawn at 0 and again after the scan of the run folders)
+        bar = held.enter_context(tqdm(total=len(tasks), initial=counts["resumed"], desc=desc, unit="run",
+                                      disable=not progress, smoothing=0.1, postfix={"resumed": counts["resumed"]}))
         attempts: dict[str, list[str]] = {}
         ctrl_c = HeldCtrlC()
         told: list[bool] = []

@@ -339,3 +339,15 @@ def test_the_fingerprint_takes_a_weights_folder_as_a_path_or_text():
     # `eval --engine ray` passed a Path: json.dumps of its keys was a TypeError traceback before any run
     folder = REPO / "nets" / "weights" / "robust"
     assert digest(fingerprint([folder])) == digest(fingerprint([str(folder)]))
+
+
+@pytest.mark.slow
+def test_the_progress_bar_is_drawn_once_from_the_start_and_no_worker_banner_breaks_it(tmp_path):
+    # it was drawn at 0/1 twice (made, then reset after the scan of the run folders), and every
+    # worker's PyBullet banner ("pybullet build time: ...") cut into its line
+    proc = subprocess.run([sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "1", "--strategies",
+                           "basic", "--workers", "1", "--ecu", "inprocess", "--figures", "none", "--out",
+                           str(tmp_path / "eval")], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "pybullet build time" not in proc.stderr + proc.stdout, proc.stderr
+    assert proc.stderr.count("0/1 [") == 1, proc.stderr

@@ -297,6 +297,7 @@ def plan_tasks(out: Path, layouts: Sequence[str], routes: int, arms: Sequence[Ar
     `out/layouts/`, or `LAYOUT@ROUTE[+ROUTE]`: the layout's own named routes), times every arm."""
     (out / "layouts").mkdir(parents=True, exist_ok=True)
     tasks: list[Task] = []
+    planned: dict[str, str] = {}  # run folder -> the --layouts spec that planned it
     for spec in layouts:
         spec, at, named = spec.partition("@")
         if at:
@@ -311,7 +312,14 @@ def plan_tasks(out: Path, layouts: Sequence[str], routes: int, arms: Sequence[Ar
             names = [f"r{r}" for r in range(routes)]
         for route in names:
             for arm in arms:
-                tasks.append(Task(path, name, route, arm, str(out / "runs" / name / route / _safe(arm.name)), base))
+                folder = str(out / "runs" / name / route / _safe(arm.name))
+                if folder in planned:  # two runs in one folder: they overwrote each other, one row twice
+                    other = planned[folder]
+                    raise ConfigError(f"--layouts: {other} and {spec + at + named} are both the layout `{name}`: "
+                                      f"their runs would share {Path(folder).parent.parent}; give it once"
+                                      if other != spec + at + named else f"--layouts: {other} given twice")
+                planned[folder] = spec + at + named
+                tasks.append(Task(path, name, route, arm, folder, base))
     return tasks
 
 
@@ -479,7 +487,7 @@ MAX_ROUTES = 10000  # seeded routes per layout
 def check_campaign_args(args: argparse.Namespace) -> list[str]:
     """The strategies of the command line, after the checks every campaign and map share; a
     ConfigError naming the flag and what is wrong with it."""
-    strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
+    strategies = list(dict.fromkeys(s.strip() for s in args.strategies.split(",") if s.strip()))  # each once
     bad = [s for s in strategies if s not in set(Strategy)]
     if bad or not strategies:
         raise ConfigError(f"--strategies: {'unknown ' + ', '.join(bad) if bad else 'none given'} "

@@ -242,7 +242,7 @@ def main_from_args(args: argparse.Namespace, strategies: list[str]) -> int:
                 written = replot(out)
             print(f"regime map redrawn: {', '.join(str(p) for p in written)}")
             return 0
-        presets = [s.strip() for s in args.presets.split(",") if s.strip()]
+        presets = list(dict.fromkeys(s.strip() for s in args.presets.split(",") if s.strip()))  # each once
         braking = sorted(set(numbers(args.braking, "--braking", BRAKING_RANGE)))
         tds = sorted(set(numbers(args.turn_distances, "--turn-distances", TURN_DISTANCE_RANGE)))
         if not presets:

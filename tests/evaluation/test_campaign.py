@@ -174,3 +174,18 @@ def test_evals_help_names_compare_and_resuming():
     text = build_parser().format_help()
     assert "python -m bench eval compare OLD NEW" in text and "runs only the runs that are" in text
     assert "RunConfig" not in text and "`min_mats`" not in text
+
+
+def test_a_layout_or_strategy_given_twice_plans_no_two_runs_into_one_folder(tmp_path):
+    # `--layouts loop,loop` or `--strategies basic,basic` ran two runs at once in one run folder
+    from bench.evaluation.campaign import build_parser, check_campaign_args
+
+    arms = [Arm("basic", "basic")]
+    with pytest.raises(ConfigError, match="--layouts: loop given twice"):
+        plan_tasks(tmp_path, ["loop", "loop"], 1, arms, {})
+    loop_file = str(REPO / "track_tiles/layouts/loop.yaml")
+    with pytest.raises(ConfigError, match=f"--layouts: loop and {loop_file} are both the layout `loop`"):
+        plan_tasks(tmp_path, ["loop", loop_file], 1, arms, {})
+    assert len(plan_tasks(tmp_path, ["loop@default", "loop"], 1, arms, {})) == 2  # other routes: other folders
+    args = build_parser().parse_args(["--strategies", "basic,interface,basic", "--layouts", "loop"])
+    assert check_campaign_args(args) == ["basic", "interface"]

@@ -74,7 +74,8 @@ def _strategies(text: str | None, file_config: RunConfig, in_file: bool) -> list
     one, the default's included), else all."""
     if text is None:
         return [file_config.strategy] if in_file else list(Strategy)
-    names = [s.value for s in Strategy] if text == "all" else [s.strip() for s in text.split(",") if s.strip()]
+    names = [s.value for s in Strategy] if text == "all" else \
+        list(dict.fromkeys(s.strip() for s in text.split(",") if s.strip()))  # each once: one folder each
     bad = [s for s in names if s not in {m.value for m in Strategy}]
     if bad or not names:
         raise ConfigError(f"--strategy: unknown {', '.join(bad) or '(empty)'} (known: all, {', '.join(Strategy)})")

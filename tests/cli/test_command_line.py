@@ -195,3 +195,9 @@ def test_a_bad_layout_or_route_is_one_line_without_pybullets_banner(tmp_path, ar
     lines = proc.stderr.splitlines()
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
     assert lines[0].startswith(says.replace("LAYOUT", f"error: {path}")), proc.stderr
+
+
+def test_a_strategy_given_twice_is_run_once():
+    # `run --strategy basic,basic` drove basic twice into one folder, then the report was a traceback
+    base, configs = run_configs(build_parser().parse_args(["run", "--strategy", "basic,interface,basic"]))
+    assert [c.strategy.value for c in configs] == ["basic", "interface"]

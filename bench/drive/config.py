@@ -332,7 +332,8 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
             raise ConfigError(f"{source}: a run's config.json drives that run again: give --out, the new run's "
                               "folder (the default may be the run's own, and would be overwritten)")
         for key, value in data.items():
-            where = f"{source}:{lines[key]}" if key in lines else source
+            line = lines.get(key) or lines.get(str(key))  # a key YAML read as a number: its line by its text
+            where = f"{source}:{line}" if line else source
             if key in RENAMED_KEYS:
                 raise ConfigError(f"{where}: `{key}` is now `{RENAMED_KEYS[key]}` (python-can's option name)")
             if key not in known:

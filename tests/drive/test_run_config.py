@@ -134,3 +134,15 @@ def test_drive_expert_is_gone():  # drive_configured drives the expert (tests/no
     import bench.drive.run as run
 
     assert not hasattr(run, "drive_expert")
+
+
+def test_a_key_yaml_reads_as_a_number_is_named_with_its_line(tmp_path):
+    # `1: 2` in a config file was "unknown key `1`" without the line it is on
+    from selector.config_checks import ConfigError
+
+    from bench.drive.config import build_config
+
+    path = tmp_path / "run.yaml"
+    path.write_text("ecu: inprocess\n1: 2\n")
+    with pytest.raises(ConfigError, match=rf"^{path}:2: unknown key `1` "):
+        build_config(path)

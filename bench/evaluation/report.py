@@ -39,7 +39,7 @@ from selector.selector_config import Strategy  # noqa: E402
 from bench.drive.figures import (speed_figure, spike_closeup_figure, steering_figure,  # noqa: E402
                                  stretch_closeup_figure, switch_closeup_figure)
 from bench.drive.metrics import (LAUNCH_TOLERANCE, MOVED_SPEED, SWITCH_WINDOW_S, launch_end_index,  # noqa: E402
-                                 outcome_of, switch_indices)
+                                 RunOutcome, outcome_of, switch_indices)
 from bench.drive.run_folder import RunFolder, RunFolderError  # noqa: E402
 
 from .report_paper import PAPER, PAPER_NOTE, claims_sentence, comparison_sentence, paper_claims  # noqa: E402
@@ -74,6 +74,9 @@ def load_run(folder: str | Path) -> RunResult:
         log = run.read_switches()
     except RunFolderError as exc:
         raise ReportError(str(exc)) from None
+    if summary.get("result") not in (None, "", *RunOutcome):  # it was a ValueError traceback in the table
+        raise ReportError(f"{run.path / 'summary.json'}: `result` must be one of {', '.join(RunOutcome)}, "
+                          f"got {summary['result']!r}")
     measured, figures = run.measure_switches(series, log)
     return RunResult(run.path, str(summary.get("strategy", "")), summary, series,
                      [m.to_dict() for m in measured], figures)

@@ -332,3 +332,13 @@ def test_an_expert_runs_report_names_the_expert_as_its_pilot(tmp_path):
     run = _set(_run(tmp_path / "expert", "", True, [1.0] * 10, [1.0] * 10, beh), pilot="expert")
     text = write_report([run], tmp_path / "report.html").read_text()
     assert "pilot: the expert driver (no networks, no Behavior Selector);" in text and "(?)" not in text
+
+
+@pytest.mark.parametrize("result", [5, "great"])
+def test_a_summary_whose_result_is_not_an_outcome_is_one_error_naming_it(tmp_path, result):
+    # it was a ValueError traceback ('5' is not a valid RunOutcome) from the report's table
+    folder = _run(tmp_path / "basic", "basic", True, [1.0] * 5, [1.0] * 5, ["FOLLOW_LANE"] * 5)
+    summary = json.loads((folder / "summary.json").read_text())
+    (folder / "summary.json").write_text(json.dumps({**summary, "result": result}))
+    with pytest.raises(ReportError, match=rf"summary.json: `result` must be one of clean, success, failed, got {result!r}"):
+        load_run(folder)

@@ -25,6 +25,7 @@ import signal
 import socket
 import sys
 import tempfile
+import threading
 import time
 import zlib
 from dataclasses import dataclass
@@ -68,15 +69,32 @@ def host_name() -> str:
 
 
 STOP_GRACE_S = 60.0  # after Ctrl-C, how long the runs in flight get to end their drives and write their results
-_pool_worker = False  # this process is a worker of the local engine's pool
-_stopped = False  # in a pool worker: Ctrl-C came (a run was interrupted), so it starts no other
+_driver: int | None = None  # in a worker of the local engine's pool: its driver's pid (None: not a pool worker)
+_stopped = False  # in a pool worker: Ctrl-C came (a run was interrupted) or the driver is gone: no run starts
+_running = False  # in a pool worker: a run is under way
 
 
 def _init_worker() -> None:
-    global _pool_worker
-    _pool_worker = True
+    global _driver
+    _driver = os.getppid()
     signal.signal(signal.SIGINT, _on_sigint)
+    threading.Thread(target=_watch_driver, daemon=True).start()
     _quiet_import("pybullet")
+
+
+def _driver_gone() -> bool:
+    return _driver is not None and os.getppid() != _driver
+
+
+def _watch_driver() -> None:
+    """A pool worker ends once its driver is gone (`kill -9`; the executor's workers hold their
+    queue's writing end, so they waited for a next run for ever); a run under way ends first."""
+    global _stopped
+    while not _driver_gone():
+        time.sleep(1.0)
+    _stopped = True
+    if not _running:
+        os._exit(0)
 
 
 def _quiet_import(module: str) -> None:
@@ -104,19 +122,23 @@ def _on_sigint(signum, frame) -> None:
 
 
 def _local_run(task: "Task") -> tuple["Task", Outcome | None]:
-    global _stopped
+    global _stopped, _running
     from .campaign import run_task
 
-    if _stopped:  # Ctrl-C came: no run starts (None)
+    if _stopped:  # Ctrl-C came, or the driver is gone: no run starts (None)
         return task, None
-    if _pool_worker:  # in the run, Ctrl-C is the run's (it holds it to end its drive and write its results)
+    if _driver is not None:  # in the run, Ctrl-C is the run's (it holds it to end its drive and write its results)
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    _running = True
     try:
         row = run_task(task)
     finally:
-        if _pool_worker:
+        _running = False
+        if _driver is not None:
             signal.signal(signal.SIGINT, _on_sigint)
-    _stopped = _stopped or (_pool_worker and row.get("error") == "interrupted")
+    if _driver_gone():
+        os._exit(0)  # no one takes the row
+    _stopped = _stopped or (_driver is not None and row.get("error") == "interrupted")
     return task, Outcome(row, None, host_name())
 
 

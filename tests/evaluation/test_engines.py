@@ -5,6 +5,7 @@ the command line's bad input. The same on a real Ray cluster: test_engines_ray.p
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -351,3 +352,44 @@ def test_the_progress_bar_is_drawn_once_from_the_start_and_no_worker_banner_brea
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "pybullet build time" not in proc.stderr + proc.stdout, proc.stderr
     assert proc.stderr.count("0/1 [") == 1, proc.stderr
+
+
+@pytest.mark.slow
+def test_the_workers_of_a_killed_driver_end_once_their_run_is_written(tmp_path):
+    # the executor's workers hold their own queue's writing end: with the driver killed they waited for ever
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "eval"
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3",
+                             "--strategies", "basic", "--workers", "2", "--ecu", "inprocess", "--figures", "none",
+                             "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.read_text().count("\n") > 20 for p in out.glob("runs/*/*/*/series.csv")):
+            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 90
+        while (left := _in_group(proc.pid)) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not left, f"processes of the killed campaign left: {left}"
+    finally:
+        for pid in _in_group(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _in_group(pgid: int) -> list[int]:
+    pids = []
+    for d in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            pids.append(int(d))
+    return pids

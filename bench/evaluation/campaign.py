@@ -233,9 +233,7 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def mean(values: list) -> float | None:
-    """The mean of the finite values, whatever their order (math.fsum: the store's rows come in the
-    order runs finished, and a plain sum made the same runs' mean 6.105 print 6.10 in one campaign
-    and 6.11 in another)."""
+    """The mean of the finite values, whatever their order (fsum: the rows come as runs finished)."""
     vals = [float(v) for v in values if v not in (None, "") and math.isfinite(float(v))]
     return math.fsum(vals) / len(vals) if vals else None
 

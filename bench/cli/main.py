@@ -74,7 +74,8 @@ def _strategies(text: str | None, file_config: RunConfig, in_file: bool) -> list
     one, the default's included), else all."""
     if text is None:
         return [file_config.strategy] if in_file else list(Strategy)
-    names = [s.value for s in Strategy] if text == "all" else [s.strip() for s in text.split(",") if s.strip()]
+    names = [s.value for s in Strategy] if text == "all" else \
+        list(dict.fromkeys(s.strip() for s in text.split(",") if s.strip()))  # each once: one folder each
     bad = [s for s in names if s not in {m.value for m in Strategy}]
     if bad or not names:
         raise ConfigError(f"--strategy: unknown {', '.join(bad) or '(empty)'} (known: all, {', '.join(Strategy)})")
@@ -191,6 +192,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     expert = base.pilot is PilotKind.EXPERT
     several = len(plan) > 1
     check_writable(out)  # a read-only or full folder: one line, exit 2, before any process starts
+    for _, configs in plan:  # a bad layout or route: one line, before PyBullet prints its banner
+        configs[0].layout_route()
     from bench.drive.metrics import EventKind
     from bench.drive.run import (RunInterrupted, RunOutputError, drive_configured, format_route, prepare,  # PyBullet
                                  run_bus_config)

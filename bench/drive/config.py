@@ -212,6 +212,17 @@ class RunConfig:
         installed = Path(nets.__file__).resolve().parent / "weights" / name
         return str(installed) if not Path(here).is_dir() and installed.is_dir() else here
 
+    def layout_route(self) -> tuple[Any, Any]:
+        """The run's layout and its route (track_tiles.layout; no PyBullet): a layout that is not
+        one, or a route it does not have, is one line before the plant is imported."""
+        from track_tiles.layout import load_layout
+
+        layout = load_layout(self.layout)
+        if self.route not in layout.routes:
+            raise ConfigError(f"layout {layout.name!r} has no route {self.route!r} "
+                              f"(it has: {', '.join(layout.routes) or 'none'})")
+        return layout, layout.routes[self.route]
+
     def faults(self) -> FaultConfig:
         return FaultConfig(drop_pct=self.fault_drop_pct, corrupt_pct=self.fault_corrupt_pct,
                            duplicate_pct=self.fault_duplicate_pct, delay_pct=self.fault_delay_pct,
@@ -322,7 +333,8 @@ def build_config(file: str | Path | None = None, **overrides: Any) -> RunConfig:
             raise ConfigError(f"{source}: a run's config.json drives that run again: give --out, the new run's "
                               "folder (the default may be the run's own, and would be overwritten)")
         for key, value in data.items():
-            where = f"{source}:{lines[key]}" if key in lines else source
+            line = lines.get(key) or lines.get(str(key))  # a key YAML read as a number: its line by its text
+            where = f"{source}:{line}" if line else source
             if key in RENAMED_KEYS:
                 raise ConfigError(f"{where}: `{key}` is now `{RENAMED_KEYS[key]}` (python-can's option name)")
             if key not in known:

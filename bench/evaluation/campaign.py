@@ -2,8 +2,8 @@
 
     python -m bench eval [--layouts paper,city,random:10001,random:10002] [--routes 25] [--workers 2]
 
-Beyond the paper's single route. Each layout gets `routes` seeded random routes (start and goal
-on straight mats, reachable, at least `min_mats` mats apart along the lanes), written into a
+Beyond the paper's single route. Each layout gets `--routes` seeded random routes (start and goal
+on straight mats, reachable, at least 6 mats apart along the lanes), written into a
 layout file of the campaign folder (`layouts/<name>.yaml`), so every run of the campaign is an
 ordinary `python -m bench run --layout layouts/<name>.yaml --route rN --strategy S` that anyone
 can repeat alone; `LAYOUT@ROUTE` (e.g. `paper@default`) takes the layout's own named route
@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import random
 import sys
@@ -47,6 +46,7 @@ from track_tiles.network import build_network
 from bench.arguments import OneLineErrorParser
 from bench.drive.config import EcuKind, Figures, RunConfig, build_config
 from bench.output import OutputError, check_writable
+from .tables import format_table, summarise_results
 
 
 
@@ -182,11 +182,6 @@ RESULT_FIELDS = ("layout", "route", "arm", "strategy", *KNOB_FIELDS, "success", 
                  "capture_complete", "wall_s", "out", "error", "run_hash", "attempt", "node")
 
 
-def truthy(value: Any) -> bool:
-    """A boolean of a row, as a worker returns it (bool) or results.csv holds it (text)."""
-    return str(value) in ("True", "true", "1")
-
-
 def is_clean(summary: dict) -> bool:
     """Success without a lane departure: the summary's `clean` where it has one, else derived."""
     if "clean" in summary:
@@ -231,79 +226,13 @@ def run_task(task: Task) -> dict[str, Any]:
     return row
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate k/n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    d = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / d
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-def mean(values: list) -> float | None:
-    vals = [float(v) for v in values if v not in (None, "") and math.isfinite(float(v))]
-    return sum(vals) / len(vals) if vals else None
-
-
-def rates(rows: list[dict]) -> dict:
-    """Success and clean counts of `rows`, their rates and 95 % Wilson intervals (None: no rows)."""
-    n = len(rows)
-    out: dict[str, Any] = {"runs": n}
-    for key in ("success", "clean"):
-        k = sum(1 for r in rows if truthy(r.get(key)))
-        lo, hi = wilson(k, n)
-        out.update({key: k, f"{key}_rate": k / n if n else None, f"{key}_ci95": [round(lo, 3), round(hi, 3)]})
-    return out
-
-
-def summarise_results(rows: list[dict]) -> list[dict]:
-    """Per arm and layout (and per arm over all layouts): success and clean rates, intervals, means."""
-    groups: dict[tuple[str, str], list[dict]] = {}
-    for r in rows:
-        groups.setdefault((r["arm"], r["layout"]), []).append(r)
-        groups.setdefault((r["arm"], "all"), []).append(r)
-    out = []
-    for (arm, layout), rs in groups.items():
-        ok = [r for r in rs if truthy(r.get("success"))]
-        results: dict[str, int] = {}
-        for r in rs:
-            if r.get("result") not in (None, ""):
-                results[str(r["result"])] = results.get(str(r["result"]), 0) + 1
-        out.append({"arm": arm, "layout": layout, **rates(rs),
-                    "mse_speed": mean([r.get("mean_squared_speed_error") for r in rs]),
-                    "mse_after_launch": mean([r.get("mse_after_launch") for r in rs]),
-                    "time_s": mean([r.get("time_to_destination") for r in ok]),
-                    "rms_lateral_cm": (lambda v: v * 100 if v is not None else None)(
-                        mean([r.get("rms_lateral_offset") for r in rs])),
-                    "results": results,  # the summaries' `result` verdicts, counted (when they have one)
-                    "errors": sum(1 for r in rs if r.get("error"))})
-    return sorted(out, key=lambda g: (g["layout"] != "all", g["layout"], g["arm"]))
-
-
-def format_table(groups: list[dict]) -> str:
-    lines = ["| arm | layout | runs | success | 95 % interval | clean | 95 % interval | mean sq. speed error | "
-             "time (s) | RMS lateral (cm) |",
-             "| --- | --- | ---: | ---: | --- | ---: | --- | ---: | ---: | ---: |"]
-    f = (lambda v, spec: "n/a" if v is None else format(v, spec))
-
-    def rate(g: dict, key: str) -> str:
-        lo, hi = g[f"{key}_ci95"]
-        return f"{g[f'{key}_rate'] * 100:.0f} % | {lo * 100:.0f}-{hi * 100:.0f} %"
-
-    for g in groups:
-        lines.append(f"| {g['arm']} | {g['layout']} | {g['runs']} | {rate(g, 'success')} | {rate(g, 'clean')} | "
-                     f"{f(g['mse_speed'], '.4f')} | {f(g['time_s'], '.2f')} | {f(g['rms_lateral_cm'], '.1f')} |")
-    return "\n".join(lines)
-
-
 def plan_tasks(out: Path, layouts: Sequence[str], routes: int, arms: Sequence[Arm], base: dict,
                seed: int = 0) -> list[Task]:
     """Every run of a campaign: per layout spec its routes (`routes` seeded ones written into
     `out/layouts/`, or `LAYOUT@ROUTE[+ROUTE]`: the layout's own named routes), times every arm."""
     (out / "layouts").mkdir(parents=True, exist_ok=True)
     tasks: list[Task] = []
+    planned: dict[str, str] = {}  # run folder -> the --layouts spec that planned it
     for spec in layouts:
         spec, at, named = spec.partition("@")
         if at:
@@ -318,7 +247,14 @@ def plan_tasks(out: Path, layouts: Sequence[str], routes: int, arms: Sequence[Ar
             names = [f"r{r}" for r in range(routes)]
         for route in names:
             for arm in arms:
-                tasks.append(Task(path, name, route, arm, str(out / "runs" / name / route / _safe(arm.name)), base))
+                folder = str(out / "runs" / name / route / _safe(arm.name))
+                if folder in planned:  # two runs in one folder: they overwrote each other, one row twice
+                    other = planned[folder]
+                    raise ConfigError(f"--layouts: {other} and {spec + at + named} are both the layout `{name}`: "
+                                      f"their runs would share {Path(folder).parent.parent}; give it once"
+                                      if other != spec + at + named else f"--layouts: {other} given twice")
+                planned[folder] = spec + at + named
+                tasks.append(Task(path, name, route, arm, folder, base))
     return tasks
 
 
@@ -418,11 +354,17 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in name)
 
 
+EPILOG = """\
+Interrupted (Ctrl-C, a lost worker or node), the same command again runs only the runs that are
+missing. Two campaigns side by side: python -m bench eval compare OLD NEW (per arm and layout
+old -> new, and the runs whose result changed)."""
+
+
 def build_parser(prog: str = "python -m bench eval") -> argparse.ArgumentParser:
     from bench.evaluation.regime_map import add_regime_map_arguments
 
-    p = OneLineErrorParser(prog=prog, description=__doc__.split("\n\n")[0] + "\n" + __doc__.split("\n\n")[2],
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineErrorParser(prog=prog, description=__doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[2],
+                           formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
     p.add_argument("--out", default=None, help="campaign folder (default build/eval; build/regime-map with "
                                                "--regime-map)")
     p.add_argument("--layouts", default=None,
@@ -481,7 +423,7 @@ MAX_ROUTES = 10000  # seeded routes per layout
 def check_campaign_args(args: argparse.Namespace) -> list[str]:
     """The strategies of the command line, after the checks every campaign and map share; a
     ConfigError naming the flag and what is wrong with it."""
-    strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
+    strategies = list(dict.fromkeys(s.strip() for s in args.strategies.split(",") if s.strip()))  # each once
     bad = [s for s in strategies if s not in set(Strategy)]
     if bad or not strategies:
         raise ConfigError(f"--strategies: {'unknown ' + ', '.join(bad) if bad else 'none given'} "

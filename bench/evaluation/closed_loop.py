@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench closed-loop
         out = args.out or Path(tmp)
         trials = run_trials(args.weights, args.trials, out, args.seed, behaviors=behaviors)
     wall = time.perf_counter() - t0
-    from .campaign import wilson
+    from .tables import wilson
 
     print(f"{'network':<16} {'success':>9} {'rate':>6} {'95 % CI':>11}  {'handover m/s (mean)':>20}  "
           f"{'max |offset| cm (mean)':>22}")

@@ -2,7 +2,8 @@
 only runs them and hands each one's outcome back to the driver.
 
 - `LocalEngine` (the default, nothing to install or start): worker processes of this machine
-  (`--workers`, 0 = one after the other in this process); each run writes its run folder itself.
+  (`--workers`, 0 = one after the other in this process); each run writes its run folder itself;
+  a worker that dies loses its pool's runs in flight (rows `lost: ...`, retried), not the campaign.
 - `RayEngine` (`--engine ray --address auto|HOST:PORT|ray://...`): every run a Ray task on an
   existing cluster. No shared filesystem is assumed: the task (`execute_remote`, a pure function
   of its run's configuration) runs in a private folder of its node and returns the run folder's
@@ -20,8 +21,12 @@ import contextlib
 import dataclasses
 import json
 import os
+import signal
 import socket
+import sys
 import tempfile
+import threading
+import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,28 +59,104 @@ class Outcome:
 
 def host_name() -> str:
     """This host, and the Ray node of this worker where it is one (several nodes may share a host)."""
-    try:
-        import ray
-
-        if ray.is_initialized():
-            return f"{socket.gethostname()}/{ray.get_runtime_context().get_node_id()[:8]}"
-    except ImportError:
-        pass
+    ray = sys.modules.get("ray")  # a Ray worker has it; a local one need not import it (slow) to be told no
+    if ray is not None and ray.is_initialized():
+        return f"{socket.gethostname()}/{ray.get_runtime_context().get_node_id()[:8]}"
     return socket.gethostname()
 
 
 # ----------------------------------------------------------------------------- the local engine
 
 
-def _local_run(task: "Task") -> tuple["Task", Outcome]:
+STOP_GRACE_S = 60.0  # after Ctrl-C, how long the runs in flight get to end their drives and write their results
+_driver: int | None = None  # in a worker of the local engine's pool: its driver's pid (None: not a pool worker)
+_stopped = False  # in a pool worker: Ctrl-C came (a run was interrupted) or the driver is gone: no run starts
+_running = False  # in a pool worker: a run is under way
+
+
+def _init_worker() -> None:
+    global _driver
+    _driver = os.getppid()
+    signal.signal(signal.SIGINT, _on_sigint)
+    threading.Thread(target=_watch_driver, daemon=True).start()
+    _quiet_import("pybullet")
+
+
+def _driver_gone() -> bool:
+    return _driver is not None and os.getppid() != _driver
+
+
+def _watch_driver() -> None:
+    """A pool worker ends once its driver is gone (`kill -9`; the executor's workers hold their
+    queue's writing end, so they waited for a next run for ever); a run under way ends first."""
+    global _stopped
+    while not _driver_gone():
+        time.sleep(1.0)
+    _stopped = True
+    if not _running:
+        os._exit(0)
+
+
+def _quiet_import(module: str) -> None:
+    """Import `module` with this process's stdout and stderr closed: PyBullet's banner (C stdio, at
+    import) from every worker broke the driver's progress bar line."""
+    import importlib
+
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        importlib.import_module(module)
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
+
+
+def _on_sigint(signum, frame) -> None:
+    """A pool worker's Ctrl-C between its runs: no traceback of the pool's loop, no further run."""
+    global _stopped
+    _stopped = True
+
+
+def _local_run(task: "Task") -> tuple["Task", Outcome | None]:
+    global _stopped, _running
     from .campaign import run_task
 
-    return task, Outcome(run_task(task), None, host_name())
+    if _stopped:  # Ctrl-C came, or the driver is gone: no run starts (None)
+        return task, None
+    if _driver is not None:  # in the run, Ctrl-C is the run's (it holds it to end its drive and write its results)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    _running = True
+    try:
+        row = run_task(task)
+    finally:
+        _running = False
+        if _driver is not None:
+            signal.signal(signal.SIGINT, _on_sigint)
+    if _driver_gone():
+        os._exit(0)  # no one takes the row
+    _stopped = _stopped or (_driver is not None and row.get("error") == "interrupted")
+    return task, Outcome(row, None, host_name())
+
+
+def _end_pool(pool, running: dict) -> None:
+    pool.shutdown(wait=not running, cancel_futures=True)
+    if running:  # left early (a second Ctrl-C, the grace over): its runs are run again on resuming
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
 
 
 class LocalEngine:
     """Worker processes of this machine (spawned: a clean interpreter each, no inherited PyBullet
-    state); `workers` 0 runs one after the other in this process."""
+    state), one run each at a time; `workers` 0 runs one after the other in this process. A
+    worker that dies (killed, out of memory) loses its pool's runs in flight: each is a row
+    `lost: ...` (the runner retries it) and the rest go to a new pool. Once `stopping()` (the
+    driver's Ctrl-C count) is nonzero no run starts, and the runs in flight, interrupted by the
+    same Ctrl-C, end their drives and write their results (at most `STOP_GRACE_S`; a second
+    Ctrl-C: the workers are terminated at once)."""
 
     name = "local"
 
@@ -85,16 +166,50 @@ class LocalEngine:
     def start(self, weights_folders: Iterable[str] = ()) -> None:
         pass
 
-    def execute(self, tasks: list["Task"]) -> Iterator[tuple["Task", Outcome]]:
+    def execute(self, tasks: list["Task"], stopping=lambda: 0) -> Iterator[tuple["Task", Outcome]]:
         if self.workers == 0:
             for task in tasks:
+                if stopping():
+                    return
                 yield _local_run(task)
             return
         import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures.process import BrokenProcessPool
 
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(self.workers, maxtasksperchild=20) as pool:
-            yield from pool.imap_unordered(_local_run, tasks)
+        from .campaign import error_row
+
+        todo = list(reversed(tasks))
+        asked = None
+        while todo:  # a new pool after a worker died
+            pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                       initializer=_init_worker, max_tasks_per_child=20)
+            running: dict = {}
+            broken = False
+            try:
+                while (todo and not broken) or running:
+                    pressed = stopping()
+                    asked = asked or (time.monotonic() if pressed else None)
+                    if pressed > 1 or (asked is not None and time.monotonic() - asked > STOP_GRACE_S):
+                        return
+                    while todo and not (pressed or broken) and len(running) < self.workers:
+                        task = todo.pop()
+                        running[pool.submit(_local_run, task)] = task
+                    if not running:
+                        return
+                    for future in wait(running, timeout=0.2, return_when=FIRST_COMPLETED).done:
+                        task = running.pop(future)
+                        try:
+                            outcome = future.result()[1]
+                        except BrokenProcessPool:
+                            broken = True
+                            outcome = Outcome(error_row(task, "lost: its worker process died"), None, host_name())
+                        if outcome is not None:  # None: not started, Ctrl-C came first
+                            yield task, outcome
+            finally:
+                _end_pool(pool, running)
+            if stopping():
+                return
 
     def close(self) -> None:
         pass
@@ -258,7 +373,7 @@ class RayEngine:
                                   f"({node['NodeID'][:8]}) runs another bench than this driver: "
                                   f"{'; '.join(diff)}; `make venv` at the driver's commit there, or leave it out")
 
-    def execute(self, tasks: list["Task"]) -> Iterator[tuple["Task", Outcome]]:
+    def execute(self, tasks: list["Task"], stopping=lambda: 0) -> Iterator[tuple["Task", Outcome]]:
         ray = self._ray
         remote = ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(execute_remote)
         limit = self.in_flight or max(2, 2 * self.workers)
@@ -273,7 +388,11 @@ class RayEngine:
 
         fill()
         while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
+            if stopping():  # Ctrl-C: the driver leaves; the runs not home are run again on resuming
+                return
+            if not done:
+                continue
             task = pending.pop(done[0])
             try:
                 got = ray.get(done[0])

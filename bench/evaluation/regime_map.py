@@ -34,8 +34,9 @@ from selector.config_checks import ConfigError
 from selector.selector_config import Strategy, transition_distance
 from track_tiles.generator import HOLDOUT_SEED_BASE
 
-from bench.evaluation.campaign import (Arm, base_settings, check_flags, check_layouts, check_settings, mean, numbers, plan_tasks, rates,
-                                       report_errors, run_tasks, truthy)
+from bench.evaluation.campaign import (Arm, base_settings, check_flags, check_layouts, check_settings, numbers, plan_tasks,
+                                       report_errors, run_tasks)
+from bench.evaluation.tables import mean, rates, truthy
 from bench.drive.regime import RANGES as REGIME_RANGES, load_regime
 from bench.evaluation.store import hold_folder
 from bench.output import OutputError, check_writable
@@ -242,7 +243,7 @@ def main_from_args(args: argparse.Namespace, strategies: list[str]) -> int:
                 written = replot(out)
             print(f"regime map redrawn: {', '.join(str(p) for p in written)}")
             return 0
-        presets = [s.strip() for s in args.presets.split(",") if s.strip()]
+        presets = list(dict.fromkeys(s.strip() for s in args.presets.split(",") if s.strip()))  # each once
         braking = sorted(set(numbers(args.braking, "--braking", BRAKING_RANGE)))
         tds = sorted(set(numbers(args.turn_distances, "--turn-distances", TURN_DISTANCE_RANGE)))
         if not presets:

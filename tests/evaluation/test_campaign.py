@@ -10,8 +10,8 @@ import json
 
 import pytest
 
-from bench.evaluation.campaign import (Arm, ablation_arms, campaign_layout, format_table, is_clean, plan_tasks,
-                                       run_campaign, summarise_results, wilson)
+from bench.evaluation.campaign import Arm, ablation_arms, campaign_layout, is_clean, plan_tasks, run_campaign
+from bench.evaluation.tables import format_table, summarise_results, wilson
 from selector.config_checks import ConfigError
 from track_tiles.layout import parse_layout
 
@@ -184,3 +184,37 @@ def test_the_eval_help_names_the_regimes_default_and_what_inprocess_is():
     assert "inprocess: the same ECU logic in the run's process, no bus" in options["--ecu"]
     assert options["--address"].endswith("; default auto")
     assert max(len(line) for line in parser.description.splitlines()) <= 100
+
+
+def test_a_groups_means_do_not_depend_on_the_order_its_runs_finished():
+    # a campaign and the same one resumed showed 6.10 -> 6.11 s in `eval compare` with no run changed
+    import itertools
+
+    from bench.evaluation.tables import mean
+
+    times = [7.7, 5.22, 7.76, 4.58, 5.38, 5.1, 8.52, 4.58]
+    assert len({mean(list(p)) for p in itertools.islice(itertools.permutations(times), 0, 40000, 7)}) == 1
+
+
+def test_evals_help_names_compare_and_resuming():
+    # `eval --help` never said `eval compare` existed, nor that the same command resumes
+    from bench.evaluation.campaign import build_parser
+
+    text = build_parser().format_help()
+    assert "python -m bench eval compare OLD NEW" in text and "runs only the runs that are" in text
+    assert "RunConfig" not in text and "`min_mats`" not in text
+
+
+def test_a_layout_or_strategy_given_twice_plans_no_two_runs_into_one_folder(tmp_path):
+    # `--layouts loop,loop` or `--strategies basic,basic` ran two runs at once in one run folder
+    from bench.evaluation.campaign import build_parser, check_campaign_args
+
+    arms = [Arm("basic", "basic")]
+    with pytest.raises(ConfigError, match="--layouts: loop given twice"):
+        plan_tasks(tmp_path, ["loop", "loop"], 1, arms, {})
+    loop_file = str(REPO / "track_tiles/layouts/loop.yaml")
+    with pytest.raises(ConfigError, match=f"--layouts: loop and {loop_file} are both the layout `loop`"):
+        plan_tasks(tmp_path, ["loop", loop_file], 1, arms, {})
+    assert len(plan_tasks(tmp_path, ["loop@default", "loop"], 1, arms, {})) == 2  # other routes: other folders
+    args = build_parser().parse_args(["--strategies", "basic,interface,basic", "--layouts", "loop"])
+    assert check_campaign_args(args) == ["basic", "interface"]

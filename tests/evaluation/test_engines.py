@@ -5,6 +5,7 @@ the command line's bad input. The same on a real Ray cluster: test_engines_ray.p
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from bench.evaluation.runner import retry_after, run_key
 from tests.evaluation.engine_checks import same_campaign
 
 BASE = {"ecu": "inprocess", "time_limit": 30.0}
+REPO = Path(__file__).resolve().parents[2]
 EXPERT = [Arm("expert", "basic", {"pilot": "expert"})]  # no networks: quick
 
 
@@ -40,7 +42,7 @@ class FakeRemoteEngine:
         mine = fingerprint(weights_folders)
         self.expected = {"digest": digest(mine), "print": mine}
 
-    def execute(self, tasks):
+    def execute(self, tasks, stopping=lambda: 0):
         from bench.evaluation.campaign import error_row
 
         for task in tasks:
@@ -255,3 +257,139 @@ def test_run_key_reads_a_rewritten_layout_file_again(tmp_path):
     key = run_key(first)[0]
     second = plan_tasks(tmp_path / "c", ["loop"], 1, arms, {}, seed=2)[0]
     assert second.layout_file == first.layout_file and run_key(second)[0] != key
+
+
+@pytest.mark.slow
+def test_ctrl_c_lets_the_runs_in_flight_write_their_results_and_resuming_finishes_the_rest(tmp_path):
+    # the pool was terminated at once: a run interrupted mid-drive lost its summary.json and events
+    import os
+    import signal
+    import time
+
+    from bench.evaluation.store import current_runs
+
+    out = tmp_path / "eval"
+    cmd = [sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3", "--strategies", "basic",
+           "--workers", "2", "--ecu", "inprocess", "--figures", "none", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.read_text().count("\n") > 50 for p in out.glob("runs/*/*/*/series.csv")):
+            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    driven = list(out.glob("runs/*/*/*/series.csv"))
+    assert driven and all((p.parent / "summary.json").is_file() for p in driven), [str(p) for p in driven]
+    reasons = [json.loads((p.parent / "summary.json").read_text())["reason"] for p in driven]
+    assert "interrupted" in reasons, reasons
+    again = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    rows = current_runs(out, ("route", "error"))
+    assert sorted(r["route"] for r in rows) == ["r0", "r1", "r2"] and not any(r["error"] for r in rows)
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_run_loses_only_its_pools_runs_which_are_run_again(tmp_path):
+    # multiprocessing.Pool never returned the killed worker's run: the campaign hung for ever
+    import os
+    import signal
+    import time
+
+    from bench.evaluation.store import current_runs
+
+    out = tmp_path / "eval"
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3",
+                             "--strategies", "basic", "--workers", "2", "--ecu", "inprocess", "--figures", "none",
+                             "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.read_text().count("\n") > 20 for p in out.glob("runs/*/*/*/series.csv")):
+            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
+            time.sleep(0.02)
+        kids = [int(d) for d in os.listdir("/proc") if d.isdigit() and _parent(d) == proc.pid]
+        workers = [k for k in kids if b"spawn_main" in _cmdline(k) and b"resource_tracker" not in _cmdline(k)]
+        os.kill(workers[0], signal.SIGKILL)
+        stdout, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
+    assert "retries" in stdout and "(0 retries)" not in stdout, stdout
+    rows = current_runs(out, ("route", "error"))
+    assert sorted(r["route"] for r in rows) == ["r0", "r1", "r2"] and not any(r["error"] for r in rows)
+
+
+def _parent(pid: str) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
+def _cmdline(pid: int) -> bytes:
+    with open(f"/proc/{pid}/cmdline", "rb") as f:
+        return f.read()
+
+
+def test_the_fingerprint_takes_a_weights_folder_as_a_path_or_text():
+    # `eval --engine ray` passed a Path: json.dumps of its keys was a TypeError traceback before any run
+    folder = REPO / "nets" / "weights" / "robust"
+    assert digest(fingerprint([folder])) == digest(fingerprint([str(folder)]))
+
+
+@pytest.mark.slow
+def test_the_progress_bar_is_drawn_once_from_the_start_and_no_worker_banner_breaks_it(tmp_path):
+    # it was drawn at 0/1 twice (made, then reset after the scan of the run folders), and every
+    # worker's PyBullet banner ("pybullet build time: ...") cut into its line
+    proc = subprocess.run([sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "1", "--strategies",
+                           "basic", "--workers", "1", "--ecu", "inprocess", "--figures", "none", "--out",
+                           str(tmp_path / "eval")], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "pybullet build time" not in proc.stderr + proc.stdout, proc.stderr
+    assert proc.stderr.count("0/1 [") == 1, proc.stderr
+
+
+@pytest.mark.slow
+def test_the_workers_of_a_killed_driver_end_once_their_run_is_written(tmp_path):
+    # the executor's workers hold their own queue's writing end: with the driver killed they waited for ever
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "eval"
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3",
+                             "--strategies", "basic", "--workers", "2", "--ecu", "inprocess", "--figures", "none",
+                             "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.read_text().count("\n") > 20 for p in out.glob("runs/*/*/*/series.csv")):
+            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 90
+        while (left := _in_group(proc.pid)) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not left, f"processes of the killed campaign left: {left}"
+    finally:
+        for pid in _in_group(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _in_group(pgid: int) -> list[int]:
+    pids = []
+    for d in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            pids.append(int(d))
+    return pids

@@ -360,3 +360,13 @@ def test_a_clean_basic_whose_entries_kept_the_interface_does_not_say_they_broke_
     basic = claims["basic fails at or right after the Follow Lane -> turn switch"]
     assert basic["agrees"] is False and basic["text"].startswith("basic is clean here: 0 of 1 entries"), basic
     assert basic["text"].endswith("every entry was inside the network's interface")
+
+
+@pytest.mark.parametrize("result", [5, "great"])
+def test_a_summary_whose_result_is_not_an_outcome_is_one_error_naming_it(tmp_path, result):
+    # it was a ValueError traceback ('5' is not a valid RunOutcome) from the report's table
+    folder = _run(tmp_path / "basic", "basic", True, [1.0] * 5, [1.0] * 5, ["FOLLOW_LANE"] * 5)
+    summary = json.loads((folder / "summary.json").read_text())
+    (folder / "summary.json").write_text(json.dumps({**summary, "result": result}))
+    with pytest.raises(ReportError, match=rf"summary.json: `result` must be one of clean, success, failed, got {result!r}"):
+        load_run(folder)

@@ -7,8 +7,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -259,25 +261,34 @@ def test_run_key_reads_a_rewritten_layout_file_again(tmp_path):
     assert second.layout_file == first.layout_file and run_key(second)[0] != key
 
 
+EVAL_3_RUNS = ["--layouts", "loop", "--routes", "3", "--strategies", "basic", "--workers", "2", "--ecu", "inprocess",
+               "--figures", "none"]
+
+
+def _eval_driving(out: Path, rows: int, **popen) -> subprocess.Popen:
+    """A 3-run campaign into `out` in a session of its own, returned once a run has driven `rows`
+    rows (the moment to interrupt or kill it)."""
+
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "eval", *EVAL_3_RUNS, "--out", str(out)], cwd=REPO,
+                            start_new_session=True, **popen)
+    deadline = time.monotonic() + 120
+    while not any(p.read_text().count("\n") > rows for p in out.glob("runs/*/*/*/series.csv")):
+        if time.monotonic() > deadline or proc.poll() is not None:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+            raise AssertionError("no run started driving")
+        time.sleep(0.02)
+    return proc
+
+
 @pytest.mark.slow
 def test_ctrl_c_lets_the_runs_in_flight_write_their_results_and_resuming_finishes_the_rest(tmp_path):
     # the pool was terminated at once: a run interrupted mid-drive lost its summary.json and events
-    import os
-    import signal
-    import time
-
     from bench.evaluation.store import current_runs
 
     out = tmp_path / "eval"
-    cmd = [sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3", "--strategies", "basic",
-           "--workers", "2", "--ecu", "inprocess", "--figures", "none", "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    proc = _eval_driving(out, 50, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
-        while not any(p.read_text().count("\n") > 50 for p in out.glob("runs/*/*/*/series.csv")):
-            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
-            time.sleep(0.02)
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=90)
     finally:
@@ -288,7 +299,8 @@ def test_ctrl_c_lets_the_runs_in_flight_write_their_results_and_resuming_finishe
     assert driven and all((p.parent / "summary.json").is_file() for p in driven), [str(p) for p in driven]
     reasons = [json.loads((p.parent / "summary.json").read_text())["reason"] for p in driven]
     assert "interrupted" in reasons, reasons
-    again = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    again = subprocess.run([sys.executable, "-m", "bench", "eval", *EVAL_3_RUNS, "--out", str(out)], cwd=REPO,
+                           capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     rows = current_runs(out, ("route", "error"))
     assert sorted(r["route"] for r in rows) == ["r0", "r1", "r2"] and not any(r["error"] for r in rows)
@@ -297,22 +309,11 @@ def test_ctrl_c_lets_the_runs_in_flight_write_their_results_and_resuming_finishe
 @pytest.mark.slow
 def test_a_worker_killed_mid_run_loses_only_its_pools_runs_which_are_run_again(tmp_path):
     # multiprocessing.Pool never returned the killed worker's run: the campaign hung for ever
-    import os
-    import signal
-    import time
-
     from bench.evaluation.store import current_runs
 
     out = tmp_path / "eval"
-    proc = subprocess.Popen([sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3",
-                             "--strategies", "basic", "--workers", "2", "--ecu", "inprocess", "--figures", "none",
-                             "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    proc = _eval_driving(out, 20, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
-        while not any(p.read_text().count("\n") > 20 for p in out.glob("runs/*/*/*/series.csv")):
-            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
-            time.sleep(0.02)
         kids = [int(d) for d in os.listdir("/proc") if d.isdigit() and _parent(d) == proc.pid]
         workers = [k for k in kids if b"spawn_main" in _cmdline(k) and b"resource_tracker" not in _cmdline(k)]
         os.kill(workers[0], signal.SIGKILL)
@@ -357,20 +358,9 @@ def test_the_progress_bar_is_drawn_once_from_the_start_and_no_worker_banner_brea
 @pytest.mark.slow
 def test_the_workers_of_a_killed_driver_end_once_their_run_is_written(tmp_path):
     # the executor's workers hold their own queue's writing end: with the driver killed they waited for ever
-    import os
-    import signal
-    import time
-
     out = tmp_path / "eval"
-    proc = subprocess.Popen([sys.executable, "-m", "bench", "eval", "--layouts", "loop", "--routes", "3",
-                             "--strategies", "basic", "--workers", "2", "--ecu", "inprocess", "--figures", "none",
-                             "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = _eval_driving(out, 20, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 120
-        while not any(p.read_text().count("\n") > 20 for p in out.glob("runs/*/*/*/series.csv")):
-            assert time.monotonic() < deadline and proc.poll() is None, "no run started driving"
-            time.sleep(0.02)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
         deadline = time.monotonic() + 90

@@ -45,7 +45,7 @@ import numpy as np
 import torch
 
 from selector.behaviors import Behavior
-from selector.config_checks import OneLineErrorParser, check_numbers, interval
+from selector.config_checks import OneLineErrorParser, check_numbers, interval, naming_flags
 
 from .dataset import BehaviorDataset, DatasetError, dataset_hash, load_dataset, route_split
 from .model import DEFAULT_CONFIGS, NETWORK_BEHAVIORS, BehaviorNet, NetConfig, network_behavior
@@ -421,11 +421,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = TrainConfig(max_epochs=args.epochs, patience=args.patience, seed=args.seed, threads=args.threads,
                           augment=not args.no_augment)
     except ValueError as exc:  # TrainConfig names its field: say the flag it came from
-        message = str(exc)
-        for key, flag in _FLAGS.items():
-            if message.startswith(f"{key} "):
-                message = flag + message[len(key):]
-        print(f"error: {message}", file=sys.stderr)
+        print(f"error: {naming_flags(str(exc), _FLAGS)}", file=sys.stderr)
         return 2
     if (problem := _unwritable(Path(args.out))) is not None:  # before the data is loaded and trained on
         print(f"error: --out {args.out}: {problem}", file=sys.stderr)

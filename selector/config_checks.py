@@ -29,7 +29,7 @@ from typing import Any, Mapping, NoReturn
 
 import yaml
 
-__all__ = ["ConfigError", "ConfigLoader", "Interval", "OneLineErrorParser", "PLAIN_NAME", "PLAIN_NAME_RULE", "compose_config_yaml", "load_config_yaml", "check_numbers", "count", "duplicate_key", "finite_number",
+__all__ = ["ConfigError", "ConfigLoader", "Interval", "OneLineErrorParser", "PLAIN_NAME", "PLAIN_NAME_RULE", "naming_flags", "compose_config_yaml", "load_config_yaml", "check_numbers", "count", "duplicate_key", "finite_number",
            "interval", "read_config_text", "refuse_duplicate_keys", "yaml_error_line"]
 
 
@@ -113,6 +113,13 @@ def duplicate_key(node: Any) -> tuple[int, str] | None:
             if found:
                 return found
     return None
+
+
+def naming_flags(message: str, flags: Mapping[str, str]) -> str:
+    """A config's error `message` ("max_epochs must be ...") with the field it starts with named as
+    the command-line flag it came from (`flags`: field -> flag), for one-line errors of a CLI."""
+    field, space, rest = message.partition(" ")
+    return flags[field] + space + rest if space and field in flags else message
 
 
 PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # a name that is also a file or folder name

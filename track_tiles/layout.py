@@ -189,8 +189,6 @@ def _parse_side(value: object) -> Side | None:
     raise ValueError(f"heading {value!r} is not one of N, E, S, W (or north, east, south, west)")
 
 
-
-
 def _layout_name(top: dict, source: str) -> tuple[str, Problem | None]:
     """The layout's name and a problem if it is none: it names the run's map file and the texture
     cache's files, so it must be a plain file name (a `../x` or `/tmp/x` wrote outside them)."""

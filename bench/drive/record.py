@@ -74,7 +74,7 @@ from .record_episodes import (EpisodeSpec, SourceResult, SourceTask, expert_labe
 from .record_sources import Source, build_source, load_source_layout, source_identity
 from bench.arguments import OneLineErrorParser
 from bench.output import OutputError, check_writable
-from selector.config_checks import ConfigError
+from selector.config_checks import ConfigError, naming_flags
 
 from .regime import load_regime
 
@@ -85,6 +85,7 @@ __all__ = ["BEHAVIORS", "CONTROL_HZ", "HOLDOUT_SEED_BASE", "LOOKAHEAD", "MAX_SOU
 
 
 DATA_ROOT = "build/data"  # a recording's default --out is DATA_ROOT/<regime name>, as `make data` writes
+RECORD_FLAGS = {"frames_per_behavior": "--frames-per-behavior", "behaviors": "--behaviors"}  # RecordConfig field: flag
 MAX_WORKERS = 64  # a typo such as 100000 would otherwise fork that many processes
 
 
@@ -262,11 +263,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench record") ->
         cfg = RecordConfig(seed=args.seed, frames_per_behavior=args.frames_per_behavior, behaviors=behaviors,
                            backend=args.backend, randomise=args.randomise, regime=regime)
     except ValueError as exc:  # RecordConfig names its field: say the flag it came from
-        message = str(exc)
-        for key in ("frames_per_behavior", "behaviors"):
-            if message.startswith(f"{key} "):
-                message = "--" + key.replace("_", "-") + message[len(key):]
-        print(f"error: {message}", file=sys.stderr)
+        print(f"error: {naming_flags(str(exc), RECORD_FLAGS)}", file=sys.stderr)
         return 2
     try:
         check_writable(args.out)  # before any worker starts: a file or read-only folder as --out

@@ -244,8 +244,7 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
     faults = make_injector(config.faults(), codec)
     realtime = None
     shield = None
-    emulator_pids: list[int] = []
-    emulators: list[ChildProcess] = []  # the emulator started for the run: its final counts, once it ended
+    emulators: list[ChildProcess] = []  # the emulator started for the run: its pid, its final counts once it ended
     watch: CaptureWatch | None = None
     result: DriveResult | None = None
     ended: DriveInterrupted | DriveOutputError | None = None
@@ -283,7 +282,6 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                             stack.callback(capture.terminate)
                         log(f"emulator pid {emulator.pid} ({config.clock}), capture pid {capture.pid} -> "
                             f"{capture.log_path.name}")
-                        emulator_pids.append(emulator.pid)
                         emulators.append(emulator)
                     run_id = f"--run-id {bus_config.run_id} " if bus_config.host_local and bus_config.run_id else ""
                     log(f"routes   new destinations from a command centre: python -m bench command-centre "
@@ -305,7 +303,8 @@ def drive_pilot(config: RunConfig, run: PreparedRun, pilot: Pilot, plant_cfg: Pl
                         stack.callback(video.close)
                         sink = _with_video(sink, video, pilot)
                     if realtime is not None:  # after the setup: what is alive now is never collected mid-drive
-                        shield = stack.enter_context(RealTimeShield(config.rt_priority, pids=emulator_pids))
+                        shield = stack.enter_context(RealTimeShield(config.rt_priority,
+                                                                    pids=[e.pid for e in emulators]))
                         log(f"realtime {shield.report.line()}")
                     ctrl_c = held.enter_context(HeldCtrlC())
                     try:

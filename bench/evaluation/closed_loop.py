@@ -134,9 +134,9 @@ def run_trials(weights: str | Path, trials: int, out: Path, seed: int = 0, margi
     # regimes: the robust preset, the bench's data of then): its expert, grip and ECU limits.
     regime = trained_regime(manifest, weights)
     expert_cfg = expert_config(regime, turn_distance)
-    ecu_config = EcuConfig.from_dbc(Codec(), limits=regime.actuator_limits())
-    rng = random.Random(seed)
     codec = Codec()
+    ecu_config = EcuConfig.from_dbc(codec, limits=regime.actuator_limits())
+    rng = random.Random(seed)
     results: list[Trial] = []
     bar = tqdm(total=trials * len(behaviors), desc="closed loop", unit="trial", disable=not progress)
     layouts_dir = out / "layouts"

@@ -42,7 +42,8 @@ from bench.drive.metrics import (LAUNCH_TOLERANCE, MOVED_SPEED, SWITCH_WINDOW_S,
                                  RunOutcome, outcome_of, switch_indices)
 from bench.drive.run_folder import RunFolder, RunFolderError  # noqa: E402
 
-from .report_paper import PAPER, PAPER_NOTE, claims_sentence, comparison_sentence, paper_claims  # noqa: E402
+from .report_paper import (PAPER, PAPER_NOTE, claims_sentence, comparison_sentence, faults_inserted,  # noqa: E402
+                           paper_claims)
 
 ORDER = tuple(s.value for s in Strategy)
 
@@ -118,7 +119,7 @@ def table_row(r: RunResult) -> dict:
         "compute_ms": compute.get("mean"),
         "compute_p99_ms": compute.get("p99"),
         "capture": s.get("capture", "n/a"),  # n/a: a summary from before the capture block
-        "faults_inserted": {k: v for k, v in (s.get("faults_inserted") or {}).items() if v},
+        "faults_inserted": faults_inserted(s),
         "faults": faults_text(s),
         "timing": timing_text(s.get("timing")),
         "timing_kept": (s.get("timing") or {}).get("contract_kept"),  # None: no deadlines (lockstep)
@@ -131,7 +132,7 @@ def faults_text(summary: Mapping) -> str:
     """What the run's frames went through: the faults inserted, the ECU's rejects and SAFE_STOPs
     ("none" for a run without any: the paper's experiment); a run with faults is no paper result."""
     parts = []
-    inserted = {k: v for k, v in (summary.get("faults_inserted") or {}).items() if v}
+    inserted = faults_inserted(summary)
     if inserted:
         parts.append("inserted " + ", ".join(f"{k} {v}" for k, v in sorted(inserted.items())))
     rejects = {k: v for k, v in (summary.get("ecu_rejects") or {}).items() if v}

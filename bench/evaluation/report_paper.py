@@ -37,12 +37,17 @@ NETWORK_ENTRIES = ("TURN_LEFT", "TURN_RIGHT", "CROSS_CROSSING")  # switches that
 NOT_A_RESULT = ("interrupted", "stopped: ", "bench overrun", "actuator ECU lost", "timeout")
 
 
+def faults_inserted(summary: Mapping) -> dict[str, int]:
+    """The faults a run's frames had inserted (summary.json's `faults_inserted`), those that happened."""
+    return {k: v for k, v in (summary.get("faults_inserted") or {}).items() if v}
+
+
 def not_a_result(row: Mapping | None) -> str | None:
     """Why a run is no result of its strategy (a failed run's reason, or the faults injected into
     any run: the paper's experiment has none), or None (it is one)."""
     if row is None:
         return None
-    faults = {k: v for k, v in (row.get("faults_inserted") or {}).items() if v}
+    faults = faults_inserted(row)
     if faults:
         return "faults injected: " + ", ".join(f"{k} {v}" for k, v in sorted(faults.items()))
     if row.get("result") != "failed":
@@ -258,8 +263,7 @@ def comparison_sentence(row: Mapping, rows: Mapping[str, Mapping], switches: Seq
                 f"switches{ref}.")
     ours = outcome_text(row)
     if why := not_a_result(row):
-        what = f"the run {why}" if why.startswith("faults injected") else f"the drive did not finish ({why})"
-        what = what.replace("the run faults injected", "the run had faults injected")
+        what = f"the run had {why}" if why.startswith("faults injected") else f"the drive did not finish ({why})"
         return f"Cannot tell: {what}, so it says nothing against the paper's result: {paper['text']}."
     succeeded = row["result"] != "failed"
     if name == "basic":
